@@ -1,0 +1,1 @@
+"""Time, threads, I/O: the app, the control loop, the stage backends."""
