@@ -1,0 +1,66 @@
+"""The ``microstage`` command line: ``serve`` and ``experiment <name>``.
+
+Adding a command means adding a module: top-level commands are listed in
+``COMMAND_MODULES``; experiments are the modules of ``server.cli.experiments`` listed in
+``server.cli.experiments.EXPERIMENT_MODULES``. Each module provides the ``Command``
+protocol below.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+from typing import Protocol, cast
+
+COMMAND_MODULES: tuple[str, ...] = ("server.cli.experiment", "server.cli.serve")
+
+
+class Command(Protocol):
+    NAME: str
+    HELP: str
+
+    def add_arguments(self, parser: argparse.ArgumentParser) -> None: ...
+
+    def main(self, args: argparse.Namespace) -> int: ...
+
+
+def _load(module_name: str) -> Command | None:
+    try:
+        return cast(Command, importlib.import_module(module_name))
+    except ModuleNotFoundError as exc:
+        if exc.name == module_name:  # a command not written yet, not a broken import
+            return None
+        raise
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="microstage", description="Console of the 3RRR compliant micromotion stage."
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="log at DEBUG level")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name in COMMAND_MODULES:
+        cmd = _load(name)
+        if cmd is None:
+            continue
+        p = sub.add_parser(cmd.NAME, help=cmd.HELP, description=cmd.HELP)
+        cmd.add_arguments(p)
+        p.set_defaults(_command=cmd)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    command = cast(Command, args._command)
+    return command.main(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
