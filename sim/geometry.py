@@ -50,6 +50,8 @@ class Geometry:
     ab_angle_deg: float = 52.448
     lever_arm_mm: float = 3.497  # d: ΔθA = −Δl/d
     limbs: tuple[LimbRest, LimbRest, LimbRest] = field(init=False, repr=False)
+    # Flat float tuples for the Newton solve, built on first use (see _solver_constants).
+    _solver: tuple[float, ...] | None = field(init=False, repr=False, compare=False, default=None)
 
     def __post_init__(self) -> None:
         for name in ("c_radius_mm", "bc_length_mm", "ab_length_mm", "lever_arm_mm"):
@@ -98,32 +100,32 @@ def _residuals_and_jacobian(
     return res, jac
 
 
-def _solve3(m: list[list[float]], b: list[float]) -> tuple[float, float, float]:
-    """Cramer's rule for a 3x3 system: cheaper than numpy at this size in pure Python."""
-    (a, bb, c), (d, e, f), (gg, h, i) = m
-    co0, co1, co2 = e * i - f * h, f * gg - d * i, d * h - e * gg
-    det = a * co0 + bb * co1 + c * co2
-    if det == 0.0:
-        raise ArithmeticError("singular loop-closure Jacobian")
-    x0 = (b[0] * co0 + bb * (f * b[2] - b[1] * i) + c * (b[1] * h - e * b[2])) / det
-    x1 = (a * (b[1] * i - f * b[2]) + b[0] * co1 + c * (d * b[2] - b[1] * gg)) / det
-    x2 = (a * (e * b[2] - b[1] * h) + bb * (b[1] * gg - d * b[2]) + b[0] * co2) / det
-    return x0, x1, x2
+# Newton's error obeys e_{k+1} ≈ M·e_k² with M ≈ 0.08 /mm for this linkage (measured over
+# Δl in −5…20 µm: 470 nm → 0.018 nm → float floor). Stopping once M_BOUND·step² < tol, with
+# M_BOUND ten times the measured M, skips the purely confirming third iteration.
+_NEWTON_M_BOUND_PER_MM = 1.0
 
 
-def _linear_start(g: Geometry) -> list[list[float]]:
-    """Newton start: the exact linearisation at rest, pose (mm, rad) per Δl (mm).
+def _solver_constants(g: Geometry) -> tuple[float, ...]:
+    """Per-limb (A_x, A_y, c_x, c_y, α1), then L1, L2², d (µm), the linear start (9 values)
+    and the platform joint radius (mm).
 
-    Held as Python floats: numpy scalars would make the scalar solve several times slower.
+    Held as plain Python floats: attribute access and numpy scalars would make the
+    scalar solve several times slower. The linear start is the exact linearisation at
+    rest as (mm, mm, rad) per µm of Δl.
     """
-    start = _LINEARISATION_CACHE.get(g)
-    if start is None:
-        start = (linearise(g)[0] / np.array([[1.0], [1.0], [1e3]])).tolist()
-        _LINEARISATION_CACHE[g] = start
-    return start
-
-
-_LINEARISATION_CACHE: dict[Geometry, list[list[float]]] = {}
+    if g._solver is not None:
+        return g._solver
+    values: list[float] = []
+    for lb in g.limbs:
+        values += [lb.a_mm[0], lb.a_mm[1], lb.c_mm[0], lb.c_mm[1], lb.ab_angle_rad]
+    values += [g.ab_length_mm, g.bc_length_mm**2, g.lever_arm_mm * _UM_PER_MM]
+    start = linearise(g)[0] / np.array([[_UM_PER_MM], [_UM_PER_MM], [_UM_PER_MM * _URAD_PER_RAD]])
+    values += [float(v) for v in start.ravel()]
+    values.append(g.c_radius_mm)
+    constants = tuple(values)
+    object.__setattr__(g, "_solver", constants)
+    return constants
 
 
 def _three_floats(values: ArrayLike) -> tuple[float, float, float]:
@@ -131,6 +133,32 @@ def _three_floats(values: ArrayLike) -> tuple[float, float, float]:
         return float(values[0]), float(values[1]), float(values[2])
     a = np.asarray(values, dtype=np.float64).reshape(3)
     return float(a[0]), float(a[1]), float(a[2])
+
+
+def _newton_step(
+    k: tuple[float, ...], b: tuple[float, ...], x: float, y: float, gam: float
+) -> tuple[float, float, float]:
+    """One Newton step (mm, mm, rad) on f_i = |p + R(γ)c_i − B_i|² − L2², Cramer's rule.
+
+    Rows are ∂f_i/∂(x, y, γ) / 2 against f_i / 2; B_i is fixed since θA_i is given.
+    """
+    cg, sg = math.cos(gam), math.sin(gam)
+    rows = []
+    for ci, bi in ((2, 0), (7, 2), (12, 4)):
+        ux = k[ci] * cg - k[ci + 1] * sg
+        uy = k[ci] * sg + k[ci + 1] * cg
+        rx = x + ux - b[bi]
+        ry = y + uy - b[bi + 1]
+        rows.append((rx, ry, ry * ux - rx * uy, 0.5 * (rx * rx + ry * ry - k[16])))
+    (a0, a1, a2, f0), (b0, b1, b2, f1), (c0, c1, c2, f2) = rows
+    m0, m1, m2 = b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0
+    det = a0 * m0 + a1 * m1 + a2 * m2
+    if det == 0.0:
+        raise ArithmeticError("singular loop-closure Jacobian")
+    dx = (f0 * m0 + a1 * (b2 * f2 - f1 * c2) + a2 * (f1 * c1 - b1 * f2)) / det
+    dy = (a0 * (f1 * c2 - b2 * f2) + f0 * m1 + a2 * (b0 * f2 - f1 * c0)) / det
+    dg = (a0 * (b1 * f2 - f1 * c1) + a1 * (f1 * c0 - b0 * f2) + f0 * m2) / det
+    return dx, dy, dg
 
 
 def forward(
@@ -141,29 +169,88 @@ def forward(
 ) -> Pose:
     """Exact forward kinematics: Newton on the loop closure from the linear start.
 
-    Converges quadratically: from the linear start (nm away) the second or third step is
-    below tol_mm (1e-13 mm = 1e-7 nm; γ likewise in rad), the float floor of |f| ~ 1e-14 mm².
+    Converges quadratically: from the linear start (tens of nm away) two steps reach the
+    float floor (|f| ~ 1e-14 mm²); tol_mm bounds the error left after the last step
+    (γ is compared as arc length at the platform joint radius).
     """
-    g = geometry
+    k = _solver_constants(geometry)
     l1, l2, l3 = _three_floats(l_um)
     if not (math.isfinite(l1) and math.isfinite(l2) and math.isfinite(l3)):
         raise ValueError("l_um must be finite")
-    d_mm = g.lever_arm_mm * _UM_PER_MM
-    thetas = (-l1 / d_mm, -l2 / d_mm, -l3 / d_mm)
-    j0 = _linear_start(g)
-    lm = (l1 / _UM_PER_MM, l2 / _UM_PER_MM, l3 / _UM_PER_MM)
-    q = (
-        j0[0][0] * lm[0] + j0[0][1] * lm[1] + j0[0][2] * lm[2],
-        j0[1][0] * lm[0] + j0[1][1] * lm[1] + j0[1][2] * lm[2],
-        j0[2][0] * lm[0] + j0[2][1] * lm[1] + j0[2][2] * lm[2],
+    l1_d, l2_d, l3_d, l1_len = l1 / k[17], l2 / k[17], l3 / k[17], k[15]
+    # Hinges B_i only depend on the lever angle θA_i = −Δl_i/d: computed once per solve.
+    b = (
+        k[0] + l1_len * math.cos(k[4] - l1_d),
+        k[1] + l1_len * math.sin(k[4] - l1_d),
+        k[5] + l1_len * math.cos(k[9] - l2_d),
+        k[6] + l1_len * math.sin(k[9] - l2_d),
+        k[10] + l1_len * math.cos(k[14] - l3_d),
+        k[11] + l1_len * math.sin(k[14] - l3_d),
     )
+    x = k[18] * l1 + k[19] * l2 + k[20] * l3
+    y = k[21] * l1 + k[22] * l2 + k[23] * l3
+    gam = k[24] * l1 + k[25] * l2 + k[26] * l3
+    stop_step_mm = math.sqrt(tol_mm / _NEWTON_M_BOUND_PER_MM)
+    radius_mm = k[27]
     for _ in range(max_iter):
-        res, jac = _residuals_and_jacobian(g, thetas, q)
-        dx, dy, dg = _solve3(jac, res)
-        q = (q[0] - dx, q[1] - dy, q[2] - dg)
-        if max(abs(dx), abs(dy), abs(dg)) < tol_mm:
-            return Pose(q[0] * _UM_PER_MM, q[1] * _UM_PER_MM, q[2] * _URAD_PER_RAD)
+        dx, dy, dg = _newton_step(k, b, x, y, gam)
+        x, y, gam = x - dx, y - dy, gam - dg
+        if max(abs(dx), abs(dy), abs(dg) * radius_mm) < stop_step_mm:
+            return Pose(x * _UM_PER_MM, y * _UM_PER_MM, gam * _URAD_PER_RAD)
     raise ArithmeticError(f"loop closure did not converge for l_um={(l1, l2, l3)}")
+
+
+def forward_many(
+    l_um: ArrayLike,
+    geometry: Geometry = DEFAULT_GEOMETRY,
+    tol_mm: float = 1e-13,
+    max_iter: int = 8,
+) -> FloatArray:
+    """Exact forward kinematics for many actuator vectors: batched Newton in numpy.
+
+    Parameters
+    ----------
+    l_um : array_like, shape (N, 3)
+        Extensions (Δl1, Δl2, Δl3) in µm.
+
+    Returns
+    -------
+    ndarray, shape (N, 3)
+        Poses (x µm, y µm, γ µrad) solving the loop closure, as ``forward`` row by row.
+    """
+    ext = np.asarray(l_um, dtype=np.float64)
+    if ext.ndim != 2 or ext.shape[1] != 3:
+        raise ValueError(f"l_um must have shape (N, 3), got {ext.shape}")
+    if not np.all(np.isfinite(ext)):
+        raise ValueError("l_um must be finite")
+    k = np.array(_solver_constants(geometry))
+    limbs = k[:15].reshape(3, 5)  # rows (A_x, A_y, c_x, c_y, α1)
+    ang = limbs[:, 4] - ext / k[17]  # (N, 3): α1_i + θA_i
+    bx = limbs[:, 0] + k[15] * np.cos(ang)
+    by = limbs[:, 1] + k[15] * np.sin(ang)
+    q = ext @ k[18:27].reshape(3, 3).T  # (N, 3): x mm, y mm, γ rad
+    scale = np.array([1.0, 1.0, k[27]])
+    stop_step_mm = math.sqrt(tol_mm / _NEWTON_M_BOUND_PER_MM)
+    for _ in range(max_iter):
+        step = _newton_steps(limbs, k[16], bx, by, q)
+        q = q - step
+        if len(q) == 0 or np.max(np.abs(step) * scale) < stop_step_mm:
+            return np.asarray(q * np.array([_UM_PER_MM, _UM_PER_MM, _URAD_PER_RAD]), np.float64)
+    raise ArithmeticError("loop closure did not converge for some rows of l_um")
+
+
+def _newton_steps(
+    limbs: FloatArray, l2_sq: float, bx: FloatArray, by: FloatArray, q: FloatArray
+) -> FloatArray:
+    """Batched Newton steps (N, 3) for the loop closure; see ``_newton_step``."""
+    cg, sg = np.cos(q[:, 2:3]), np.sin(q[:, 2:3])
+    ux = limbs[:, 2] * cg - limbs[:, 3] * sg
+    uy = limbs[:, 2] * sg + limbs[:, 3] * cg
+    rx = q[:, 0:1] + ux - bx
+    ry = q[:, 1:2] + uy - by
+    jac = np.stack([rx, ry, ry * ux - rx * uy], axis=-1)  # (N, limb, dof)
+    res = 0.5 * (rx * rx + ry * ry - l2_sq)
+    return np.asarray(np.linalg.solve(jac, res[..., None])[..., 0], dtype=np.float64)
 
 
 def residuals_mm2(l_um: ArrayLike, pose: Pose, geometry: Geometry = DEFAULT_GEOMETRY) -> FloatArray:
