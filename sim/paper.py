@@ -54,12 +54,15 @@ FIGURE5_STROKE_UM: Final = 10.0
 FIGURE5_STEP_UM: Final = 1.0
 
 # Table I: maximum |linear − non-linear| per PZT extended alone: (Δx nm, Δy nm, Δγ µrad).
-# The paper prints the Δγ column as "2.20 µm"; its percent column is not used.
+# The paper prints the Δγ column as "2.20 µm" (a typo for µrad).
 TABLE1_MAX_DIFF: Final[dict[int, tuple[float, float, float]]] = {
     1: (23.10, 20.39, 2.20),
     2: (29.21, 9.812, 2.20),
     3: (6.11, 30.2, 2.20),
 }
+# Table I's percent column for Δγ (the same for every PZT): Δγ relative to |γ| at full
+# stroke. Its Δx, Δy percents (1e-8 … 1e-7) fit no ratio of the table's numbers: unused.
+TABLE1_DGAMMA_PERCENT: Final = 0.305
 
 # Table II: (desired γ, open-loop actual, open-loop |error|, closed-loop actual, |error|), µrad.
 TABLE2_GAMMA_URAD: Final[tuple[tuple[float, float, float, float, float], ...]] = (
