@@ -1,0 +1,117 @@
+"""The controller of section 6: feed-forward, outer PI, modes, saturation, on-target."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from sim import paper
+from sim.controller import Controller, ControllerConfig, LoopMode, UnreachableError
+from sim.plant import SimulatedStage
+from sim.types import Pose
+
+POSE = Pose(3.0, -2.0, -400.0)
+
+
+def _run(stage: SimulatedStage, ctrl: Controller, t_s: float) -> list[bool]:
+    r = stage.readings()
+    on = []
+    for _ in range(round(t_s * 1000)):
+        out = ctrl.update(r.strain_um, r.sensor_pose, 0.001)
+        r = stage.advance(out.targets_um, 0.001)
+        on.append(out.on_target)
+    return on
+
+
+def test_feed_forward_is_the_inverse_jacobian() -> None:
+    ctrl = Controller()
+    ctrl.set_setpoint(POSE)
+    out = ctrl.update((0.0, 0.0, 0.0), None, 0.001)
+    assert_allclose(out.targets_um, np.linalg.solve(paper.JACOBIAN_EXPERIMENTAL, POSE))
+    other = Controller(ControllerConfig(jacobian=paper.JACOBIAN_THEORETICAL))
+    other.set_setpoint(Pose(1.0, 1.0, -100.0))
+    out = other.update((0.0, 0.0, 0.0), None, 0.001)
+    assert_allclose(paper.JACOBIAN_THEORETICAL @ out.targets_um, [1.0, 1.0, -100.0])
+
+
+@pytest.mark.parametrize("mode", ["open", "closed"])
+def test_settles_within_tolerance_and_reports_on_target(mode: LoopMode) -> None:
+    stage, ctrl = SimulatedStage(seed=2), Controller()
+    ctrl.set_mode(mode)
+    ctrl.set_setpoint(POSE)
+    on = _run(stage, ctrl, 0.4)
+    assert on[-1]
+    assert not on[0]
+    err = np.abs(np.subtract(stage.readings().true_pose, POSE))
+    if mode == "closed":
+        assert np.all(err < np.array(ctrl.config.tolerance) / 3)
+    else:  # the Jacobian's own error remains in open loop, ~1 %
+        assert err[2] < 0.03 * abs(POSE.gamma_urad)
+
+
+def test_closed_loop_beats_open_loop_in_every_dof() -> None:
+    errs = {}
+    for mode in ("open", "closed"):
+        stage, ctrl = SimulatedStage(seed=5), Controller()
+        ctrl.set_mode(mode)  # type: ignore[arg-type]
+        ctrl.set_setpoint(POSE)
+        _run(stage, ctrl, 0.4)
+        errs[mode] = np.abs(np.subtract(stage.readings().true_pose, POSE))
+    assert np.all(errs["closed"] * 5 < errs["open"])
+
+
+def test_switching_mode_does_not_jump_the_targets() -> None:
+    stage, ctrl = SimulatedStage(seed=4), Controller(ControllerConfig(kp=(0.2, 0.2, 0.2)))
+    ctrl.set_mode("closed")
+    ctrl.set_setpoint(POSE)
+    _run(stage, ctrl, 0.3)
+    r = stage.readings()
+    before = ctrl.update(r.strain_um, r.sensor_pose, 0.001).targets_um
+    for mode in ("open", "closed"):
+        ctrl.set_mode(mode)  # type: ignore[arg-type]
+        after = ctrl.update(r.strain_um, r.sensor_pose, 0.001).targets_um
+        assert_allclose(after, before, atol=2e-3)  # one integration step, not a jump
+
+
+def test_no_windup_at_the_stroke_limit() -> None:
+    """A sensor that lies (offset of −30 µrad) drives PZTs to their limit: the integral
+    must stay at what the clipped actuators deliver, so release is immediate."""
+    ctrl = Controller()
+    ctrl.set_mode("closed")
+    corner = Pose(*(paper.JACOBIAN_EXPERIMENTAL @ [9.99, 9.99, 9.99]))
+    ctrl.set_setpoint(corner)
+    strain = np.linalg.solve(paper.JACOBIAN_EXPERIMENTAL, corner)
+    lying = Pose(corner.x_um, corner.y_um, corner.gamma_urad + 30.0)
+    for _ in range(2000):
+        out = ctrl.update(strain, lying, 0.001)
+    assert all(out.saturated)
+    assert not out.on_target
+    assert np.max(out.targets_um) == ctrl.config.stroke.max_um
+    # Correction never exceeds what the stroke allows (0.01 µm on each PZT ≈ 0.77 µrad).
+    assert abs(ctrl.correction.gamma_urad) < 1.0
+    out = ctrl.update(strain, corner, 0.001)  # truth again: out of saturation at once
+    assert not any(out.saturated)
+
+
+def test_unreachable_setpoint_is_refused_and_nothing_changes() -> None:
+    ctrl = Controller()
+    ctrl.set_setpoint(POSE)
+    reach = ctrl.check(Pose(0.0, 0.0, -800.0))
+    assert not reach.reachable
+    with pytest.raises(UnreachableError, match=r"PZT\d would need .* above its max of 10") as exc:
+        ctrl.set_setpoint(Pose(0.0, 0.0, -800.0))
+    assert exc.value.reachability.limiting is not None
+    assert exc.value.reachability.limiting.limit == "max"
+    assert ctrl.setpoint == POSE
+    with pytest.raises(UnreachableError, match="below its min"):
+        ctrl.set_setpoint(Pose(0.0, 0.0, 50.0))
+
+
+def test_invalid_inputs() -> None:
+    with pytest.raises(ValueError, match="finite"):
+        Controller().set_setpoint(Pose(float("nan"), 0.0, 0.0))
+    with pytest.raises(ValueError, match="mode"):
+        Controller().set_mode("half")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="rate_hz"):
+        ControllerConfig(rate_hz=0.0)
