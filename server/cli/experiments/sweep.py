@@ -42,6 +42,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     return result
 
 
+def _clean(value: float, digits: int) -> float:
+    """Rounded, without the "-0.00" that the solver's 1e-11 float floor at rest would print."""
+    return round(value, digits) + 0.0
+
+
 def render(result: dict[str, Any]) -> str:
     curves = result["curves"]
     head = "".join(f"{c['name']:>30}" for c in curves)
@@ -53,7 +58,9 @@ def render(result: dict[str, Any]) -> str:
     ]
     for i, ext in enumerate(result["l_um"]):
         cells = "".join(
-            f"{c['x_um'][i]:10.3f}{c['y_um'][i]:10.3f}{c['gamma_urad'][i]:10.2f}" for c in curves
+            f"{_clean(c['x_um'][i], 3):10.3f}{_clean(c['y_um'][i], 3):10.3f}"
+            f"{_clean(c['gamma_urad'][i], 2):10.2f}"
+            for c in curves
         )
         lines.append(f"{ext:8.2f}{cells}")
     ref = curves[0]
