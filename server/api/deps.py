@@ -1,0 +1,56 @@
+"""Dependencies of the routers as named type aliases, read from ``app.state``."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import Depends
+from starlette.requests import HTTPConnection
+
+from server.api.convert import StateEncoder
+from server.loop import ControlLoop
+from server.runs import RunManager
+from server.settings import Settings
+from server.store import Store
+
+_MAX_CLIENT = 64
+
+
+def get_loop(conn: HTTPConnection) -> ControlLoop:
+    loop: ControlLoop = conn.app.state.loop
+    return loop
+
+
+def get_store(conn: HTTPConnection) -> Store:
+    store: Store = conn.app.state.store
+    return store
+
+
+def get_runs(conn: HTTPConnection) -> RunManager:
+    runs: RunManager = conn.app.state.runs
+    return runs
+
+
+def get_settings(conn: HTTPConnection) -> Settings:
+    settings: Settings = conn.app.state.settings
+    return settings
+
+
+def get_encoder(conn: HTTPConnection) -> StateEncoder:
+    encoder: StateEncoder = conn.app.state.state_encoder
+    return encoder
+
+
+def client_name(conn: HTTPConnection) -> str:
+    """Who asked, for the event log: an ``X-Client`` header if given, else the peer address."""
+    named = conn.headers.get("x-client", "").strip()[:_MAX_CLIENT]
+    peer = conn.client.host if conn.client else "unknown"
+    return f"rest:{named}@{peer}" if named else f"rest:{peer}"
+
+
+LoopDep = Annotated[ControlLoop, Depends(get_loop)]
+StoreDep = Annotated[Store, Depends(get_store)]
+RunsDep = Annotated[RunManager, Depends(get_runs)]
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+EncoderDep = Annotated[StateEncoder, Depends(get_encoder)]
+ClientDep = Annotated[str, Depends(client_name)]

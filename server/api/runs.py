@@ -1,0 +1,108 @@
+"""Run routes: start the Tables II/III protocol on the live stage, follow it, export it."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, HTTPException, Path
+from fastapi.responses import PlainTextResponse
+
+from server.api.deps import ClientDep, RunsDep, StoreDep
+from server.api.schemas import (
+    AckOut,
+    ErrorOut,
+    PoseOut,
+    RunCreatedOut,
+    RunIn,
+    RunOut,
+    RunSummaryOut,
+)
+from server.runs import RunParams, mean_abs_errors
+from server.store import RunRecord, Store
+from sim import paper
+
+router = APIRouter(prefix="/api/runs", tags=["runs"])
+
+RunId = Annotated[int, Path(ge=1, le=2**62)]
+_NOT_FOUND: dict[int | str, dict[str, Any]] = {404: {"description": "no such run"}}
+
+
+def _summary(rec: RunRecord, n_points: int) -> dict[str, Any]:
+    return {
+        "id": rec.id,
+        "kind": rec.kind,
+        "status": rec.status,
+        "n": rec.params["n"],
+        "seed": rec.params["seed"],
+        "loop": rec.params["loop"],
+        "source": rec.source,
+        "created_s": rec.created_s,
+        "finished_s": rec.finished_s,
+        "message": rec.message,
+        "points_done": n_points,
+    }
+
+
+def _record(store: Store, run_id: int) -> RunRecord:
+    rec = store.run(run_id)
+    if rec is None:
+        raise HTTPException(404, f"no run {run_id}")
+    return rec
+
+
+_BUSY: dict[int | str, dict[str, Any]] = {409: {"model": ErrorOut}}
+
+
+@router.post("", response_model=RunCreatedOut, status_code=201, responses=_BUSY)
+def start_run(body: RunIn, runs: RunsDep, client: ClientDep) -> RunCreatedOut:
+    """Start a run of ``n`` random reachable points (Tables II/III) on the live stage."""
+    params = RunParams(
+        n=body.n, seed=body.seed, loop=body.loop, settle_timeout_s=body.settle_timeout_s
+    )
+    return RunCreatedOut(id=runs.start(params, client))
+
+
+@router.get("", response_model=list[RunSummaryOut])
+def list_runs(store: StoreDep) -> list[dict[str, Any]]:
+    """Past and current runs, newest first."""
+    return [_summary(r, store.count_points(r.id)) for r in store.runs()]
+
+
+@router.get("/{run_id}", response_model=RunOut, responses=_NOT_FOUND)
+def get_run(run_id: RunId, store: StoreDep) -> dict[str, Any]:
+    """A run's status, its points so far and the averages beside the paper's Table III."""
+    rec = _record(store, run_id)
+    points = store.points(run_id)
+    paper_means = {mode: PoseOut(**errors) for mode, errors in paper.TABLE3_MEAN_ABS_ERROR.items()}
+    means = mean_abs_errors(points)
+    return {
+        **_summary(rec, len(points)),
+        "points": points,
+        "mean_abs_error": means["measured"],
+        "mean_true_abs_error": means["true"],
+        "paper_mean_abs_error": paper_means,
+    }
+
+
+@router.get(
+    "/{run_id}/csv",
+    response_class=PlainTextResponse,
+    responses={200: {"content": {"text/csv": {}}}, **_NOT_FOUND},
+)
+def run_csv(run_id: RunId, store: StoreDep) -> PlainTextResponse:
+    """The run's points as CSV (one column per unit-suffixed field)."""
+    _record(store, run_id)
+    return PlainTextResponse(
+        store.points_csv(run_id),
+        media_type="text/csv",
+        headers={"Content-Disposition": f'attachment; filename="run-{run_id}.csv"'},
+    )
+
+
+@router.post("/{run_id}/cancel", response_model=AckOut, responses=_NOT_FOUND)
+def cancel_run(run_id: RunId, runs: RunsDep, store: StoreDep, client: ClientDep) -> AckOut:
+    """Stop a run after its current point; a finished run is left as it is."""
+    _record(store, run_id)
+    if runs.cancel(run_id, client):
+        return AckOut(message=f"run {run_id} cancelling")
+    return AckOut(ok=False, message=f"run {run_id} is not running")

@@ -1,0 +1,213 @@
+"""Request and response models of the REST API: strict, finite, unit-suffixed.
+
+Requests are strict (no bool or string silently becoming a number), forbid unknown
+fields and accept finite floats only; a value out of the sane range is a 422, a pose
+the workspace cannot reach is a 409 decided by the loop.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from sim.types import Pose
+
+# Far beyond any stroke of this stage: bounds here catch typos (mm for µm), not limits.
+MAX_UM = 1000.0
+MAX_URAD = 100_000.0
+
+Um = Annotated[float, Field(ge=-MAX_UM, le=MAX_UM, allow_inf_nan=False)]
+Urad = Annotated[float, Field(ge=-MAX_URAD, le=MAX_URAD, allow_inf_nan=False)]
+LoopName = Literal["open", "closed"]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(strict=True, extra="forbid")
+
+
+class PoseIn(_Strict):
+    """A pose relative to rest: x, y in µm, gamma (rotation about z) in µrad."""
+
+    x_um: Um
+    y_um: Um
+    gamma_urad: Urad
+
+    def pose(self) -> Pose:
+        return Pose(self.x_um, self.y_um, self.gamma_urad)
+
+
+class MoveIn(PoseIn):
+    """An absolute move; with ``wait`` the answer comes once on target."""
+
+    wait: bool = False
+    timeout_s: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 5.0
+
+
+class JogIn(_Strict):
+    """A relative move of the setpoint along one axis: µm for x and y, µrad for gamma."""
+
+    axis: Literal["x", "y", "gamma"]
+    step: Annotated[float, Field(ge=-MAX_UM, le=MAX_UM, allow_inf_nan=False)]
+
+
+class LoopIn(_Strict):
+    mode: LoopName
+
+
+class RunIn(_Strict):
+    """The Tables II/III protocol: ``n`` random reachable points, per loop mode."""
+
+    kind: Literal["random_points"] = "random_points"
+    n: Annotated[int, Field(ge=1, le=100)] = 11
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 1
+    loop: Literal["open", "closed", "both"] = "both"
+    settle_timeout_s: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 5.0
+
+
+# --- responses -------------------------------------------------------------------
+
+
+class PoseOut(BaseModel):
+    x_um: float
+    y_um: float
+    gamma_urad: float
+
+
+class ActuatorsOut(BaseModel):
+    target_um: list[float] = Field(min_length=3, max_length=3)
+    measured_um: list[float] = Field(min_length=3, max_length=3, description="strain gauges")
+    voltage_v: list[float] = Field(min_length=3, max_length=3)
+    true_um: list[float] | None = Field(None, description="true extensions, simulator only")
+    saturated: list[bool] = Field(min_length=3, max_length=3)
+
+
+class OnTargetAxesOut(BaseModel):
+    x: bool
+    y: bool
+    gamma: bool
+
+
+class LoopStatsOut(BaseModel):
+    rate_hz: float
+    clock: Literal["wall", "virtual"]
+    ticks: int
+    overruns: int
+    lateness_p50_ms: float
+    lateness_p99_ms: float
+    lateness_max_ms: float
+    tick_p50_ms: float
+    tick_p99_ms: float
+    window: int
+
+
+class StateOut(BaseModel):
+    t_s: float
+    loop: LoopName
+    setpoint: PoseOut
+    measured: PoseOut | None
+    true: PoseOut | None
+    actuators: ActuatorsOut
+    on_target: bool
+    on_target_axes: OnTargetAxesOut
+    moving: bool
+    halted: bool
+    fault: str | None
+    connected: bool
+    move_id: int
+    owner: str | None
+    tick: int
+    loop_stats: LoopStatsOut
+
+
+class HealthOut(BaseModel):
+    status: Literal["ok", "fault", "halted", "disconnected"]
+    stage: str
+    version: str
+    loop_running: bool
+    clock: Literal["wall", "virtual"]
+    t_s: float
+
+
+class ViolationOut(BaseModel):
+    actuator: int = Field(description="1-based PZT number")
+    limit: Literal["min", "max"]
+    limit_um: float
+    required_um: float
+
+
+class CheckOut(BaseModel):
+    reachable: bool
+    pose: PoseOut
+    targets_um: list[float] = Field(min_length=3, max_length=3)
+    limiting: ViolationOut | None
+    violations: list[ViolationOut]
+    message: str
+
+
+class MoveOut(BaseModel):
+    move_id: int
+    setpoint: PoseOut
+    targets_um: list[float] = Field(min_length=3, max_length=3)
+    waited: bool
+    state: StateOut | None = Field(None, description="the state on target (with wait)")
+
+
+class AckOut(BaseModel):
+    ok: bool = True
+    message: str = ""
+
+
+class ErrorOut(BaseModel):
+    detail: str
+    error: str
+    violations: list[ViolationOut] = []
+
+
+class WorkspaceOut(BaseModel):
+    gamma_urad: float
+    stroke_min_um: float
+    stroke_max_um: float
+    x_um: tuple[float, float]
+    y_um: tuple[float, float]
+    gamma_range_urad: tuple[float, float]
+    polygon_xy_um: list[tuple[float, float]] = Field(
+        description="reachable x-y polygon at gamma_urad, counter-clockwise; empty outside"
+    )
+
+
+class RunCreatedOut(BaseModel):
+    id: int
+
+
+class RunPointOut(BaseModel):
+    loop: LoopName
+    idx: int
+    desired: PoseOut
+    measured: PoseOut | None
+    true: PoseOut | None
+    abs_error: PoseOut | None
+    true_abs_error: PoseOut | None
+    settled: bool
+    t_s: float
+
+
+class RunSummaryOut(BaseModel):
+    id: int
+    kind: str
+    status: Literal["running", "completed", "cancelled", "failed", "interrupted"]
+    n: int
+    seed: int
+    loop: Literal["open", "closed", "both"]
+    source: str
+    created_s: float
+    finished_s: float | None
+    message: str | None
+    points_done: int
+
+
+class RunOut(RunSummaryOut):
+    points: list[RunPointOut]
+    mean_abs_error: dict[str, PoseOut] = Field(description="per loop mode, measured")
+    mean_true_abs_error: dict[str, PoseOut] = Field(description="per loop mode, true")
+    paper_mean_abs_error: dict[str, PoseOut] = Field(description="the paper's Table III")

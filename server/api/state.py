@@ -1,0 +1,66 @@
+"""Read-only routes: health, the live state, the workspace at a given γ."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query
+from fastapi.responses import Response
+
+from server.api.deps import EncoderDep, LoopDep
+from server.api.schemas import MAX_URAD, HealthOut, StateOut, WorkspaceOut
+from server.settings import VERSION
+from sim.workspace import extremes, section_xy_um
+
+router = APIRouter(prefix="/api", tags=["state"])
+
+
+@router.get("/health", response_model=HealthOut)
+async def health(loop: LoopDep) -> HealthOut:
+    """Whether the process, the loop and the stage are well."""
+    s = loop.snapshot()
+    status = (
+        "disconnected"
+        if not s.connected
+        else "fault"
+        if s.fault
+        else "halted"
+        if s.halted
+        else "ok"
+    )
+    return HealthOut(
+        status=status,
+        stage=loop.stage.info.kind,
+        version=VERSION,
+        loop_running=loop.running,
+        clock=loop.clock,
+        t_s=s.t_s,
+    )
+
+
+@router.get("/state", response_model=StateOut)
+async def state(loop: LoopDep, encoder: EncoderDep) -> Response:
+    """The latest snapshot of the control loop."""
+    return Response(encoder.encode(loop.snapshot()), media_type="application/json")
+
+
+@router.get("/workspace", response_model=WorkspaceOut)
+async def workspace(
+    loop: LoopDep,
+    gamma_urad: Annotated[
+        float, Query(ge=-MAX_URAD, le=MAX_URAD, allow_inf_nan=False, description="µrad")
+    ] = 0.0,
+) -> WorkspaceOut:
+    """Stroke range, x/y/γ extremes, and the reachable x-y polygon at ``gamma_urad``."""
+    kin, stroke = loop.kinematics, loop.stage.info.stroke
+    ext = extremes(kin, stroke)
+    poly = section_xy_um(kin, stroke, gamma_urad)
+    return WorkspaceOut(
+        gamma_urad=gamma_urad,
+        stroke_min_um=stroke.min_um,
+        stroke_max_um=stroke.max_um,
+        x_um=ext.x_um,
+        y_um=ext.y_um,
+        gamma_range_urad=ext.gamma_urad,
+        polygon_xy_um=[(float(x), float(y)) for x, y in poly],
+    )

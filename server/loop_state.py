@@ -1,0 +1,64 @@
+"""The request-side gate of the control loop: what a caller may ask for, decided at once.
+
+Callers (REST handlers, the 3D view, runs) must learn synchronously whether a move is
+refused, before the loop thread sees it. The gate keeps the commanded setpoint (so jogs
+queued back to back add up), the halt/fault/owner flags, and numbers the moves. All its
+methods are called with ``lock`` held.
+"""
+
+from __future__ import annotations
+
+import threading
+
+from server.stages import FaultError, LimitError, NotConnectedError
+from sim.types import Pose
+from sim.workspace import Reachability
+
+
+class Gate:
+    """Admission of motion requests; see the module docstring."""
+
+    def __init__(self, commanded: Pose) -> None:
+        self.lock = threading.Lock()
+        self.commanded = commanded
+        self.halted = False
+        self.fault: str | None = None
+        self.connected = True
+        self.owner: str | None = None
+        self._move_id = 0
+
+    def admit(self, pose: Pose, reach: Reachability, source: str) -> int:
+        """Number a move and make it the commanded setpoint, or raise why it is refused."""
+        if not self.connected:
+            raise NotConnectedError("the stage is not connected; POST /api/reset to reconnect")
+        if self.fault is not None:
+            raise FaultError(f"the stage is faulted ({self.fault}); POST /api/reset to clear")
+        if self.halted:
+            raise FaultError("the stage is halted; POST /api/reset to resume")
+        if self.owner is not None and self.owner != source:
+            raise FaultError(f"the stage is held by {self.owner}; cancel it first")
+        limiting = reach.limiting
+        if limiting is not None:
+            raise LimitError(f"unreachable pose: {limiting.describe()}", reach.violations)
+        self._move_id += 1
+        self.commanded = pose
+        return self._move_id
+
+    def set_fault(self, message: str, connected: bool) -> None:
+        with self.lock:
+            self.fault = message
+            self.connected = connected
+
+    def clear(self, here: Pose) -> None:
+        """After a reset: free to move again, from ``here``."""
+        self.halted = False
+        self.fault = None
+        self.connected = True
+        self.commanded = here
+
+    def reserve(self, owner: str) -> None:
+        if self.owner is not None and self.owner != owner:
+            raise FaultError(f"the stage is held by {self.owner}")
+        if self.fault is not None or self.halted:
+            raise FaultError("the stage is halted or faulted; POST /api/reset first")
+        self.owner = owner

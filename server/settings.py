@@ -1,0 +1,61 @@
+"""Settings of the console process, from the environment (``MICROSTAGE_*``) and CLI flags.
+
+Bounds are checked when the settings are built, so a typo in a value fails at start-up,
+not in the middle of a move.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+from importlib import metadata
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, SecretStr
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+StageKind = Literal["sim"]
+
+try:
+    VERSION = metadata.version("microstage-console")
+except metadata.PackageNotFoundError:  # running from a source tree that was never installed
+    VERSION = "0+unknown"
+ClockKind = Literal["wall", "virtual"]
+
+
+class Settings(BaseSettings):
+    """Everything the app factory needs; passed into ``create_app``, never built at import."""
+
+    model_config = SettingsConfigDict(env_prefix="MICROSTAGE_", frozen=True, extra="forbid")
+
+    host: str = Field("127.0.0.1", min_length=1, description="bind address")
+    port: int = Field(8000, ge=1, le=65535)
+    stage: StageKind = Field("sim", description="stage backend")
+    data_dir: Path = Field(Path("data"), description="directory of the SQLite store")
+    loop_hz: float = Field(1000.0, gt=0, le=10_000, description="outer control-loop rate")
+    ws_hz: float = Field(30.0, gt=0, le=200, description="websocket snapshot rate")
+    token: SecretStr | None = Field(None, description="access token; required off loopback")
+    clock: ClockKind = Field(
+        "wall", description="'wall': a thread paces the loop; 'virtual': stepped on demand"
+    )
+    seed: int = Field(0, ge=0, description="seed of the simulated stage's noise")
+    view3d: bool = Field(True, description="start the viser 3D scene")
+    viser_port: int = Field(8090, ge=1, le=65535, description="loopback port of viser")
+
+    @property
+    def loopback(self) -> bool:
+        """True when the bind address is only reachable from this machine."""
+        return is_loopback(self.host)
+
+    def token_value(self) -> str | None:
+        return None if self.token is None else self.token.get_secret_value()
+
+
+def is_loopback(host: str) -> bool:
+    """``localhost`` and any loopback address; every other name counts as exposed."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False

@@ -1,0 +1,216 @@
+"""The SQLite store (stdlib ``sqlite3``, WAL) under the data directory.
+
+Tables: ``runs`` and their ``points`` (each point committed as soon as it settles, so a
+crash loses nothing completed) and ``events`` (moves, loop changes, halts, faults, with
+wall time and client). A run still marked running when the store opens was interrupted by
+a crash and is marked so. One connection shared by threads behind a lock: writes are
+small and rare next to SQLite's speed.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+import sqlite3
+import threading
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+DB_NAME = "microstage.sqlite3"
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS runs (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    kind TEXT NOT NULL,
+    params TEXT NOT NULL,
+    status TEXT NOT NULL,
+    source TEXT NOT NULL,
+    created_s REAL NOT NULL,
+    finished_s REAL,
+    message TEXT
+);
+CREATE TABLE IF NOT EXISTS points (
+    run_id INTEGER NOT NULL REFERENCES runs(id),
+    idx INTEGER NOT NULL,
+    loop TEXT NOT NULL,
+    data TEXT NOT NULL,
+    PRIMARY KEY (run_id, loop, idx)
+);
+CREATE TABLE IF NOT EXISTS events (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    wall_s REAL NOT NULL,
+    kind TEXT NOT NULL,
+    source TEXT NOT NULL,
+    data TEXT NOT NULL
+);
+"""
+
+RUN_STATUSES = ("running", "completed", "cancelled", "failed", "interrupted")
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """A run as stored: its parameters are the request that started it."""
+
+    id: int
+    kind: str
+    params: dict[str, Any]
+    status: str
+    source: str
+    created_s: float
+    finished_s: float | None
+    message: str | None
+
+
+class Store:
+    """Runs, points and the event log in one SQLite file."""
+
+    def __init__(self, data_dir: Path) -> None:
+        data_dir.mkdir(parents=True, exist_ok=True)
+        self.path = data_dir / DB_NAME
+        self._lock = threading.Lock()
+        self._db: sqlite3.Connection | None = sqlite3.connect(
+            self.path, check_same_thread=False, isolation_level=None
+        )
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=NORMAL")
+        self._db.executescript(_SCHEMA)
+        n = self._exec(
+            "UPDATE runs SET status='interrupted', message='the server stopped during the run'"
+            " WHERE status='running'"
+        ).rowcount
+        if n:
+            log.warning("marked %d run(s) interrupted by an earlier crash", n)
+
+    @contextmanager
+    def _conn(self) -> Iterator[sqlite3.Connection]:
+        with self._lock:
+            if self._db is None:
+                raise RuntimeError("the store is closed")
+            yield self._db
+
+    def _exec(self, sql: str, args: Sequence[Any] = ()) -> sqlite3.Cursor:
+        with self._conn() as db:
+            return db.execute(sql, args)
+
+    def _query(self, sql: str, args: Sequence[Any] = ()) -> list[tuple[Any, ...]]:
+        with self._conn() as db:
+            return db.execute(sql, args).fetchall()
+
+    def close(self) -> None:
+        with self._lock:
+            if self._db is not None:
+                self._db.close()
+                self._db = None
+
+    # --- events ---------------------------------------------------------------
+
+    def append_events(self, rows: Sequence[tuple[float, str, str, Mapping[str, Any]]]) -> None:
+        """Append (wall_s, kind, source, data) rows in one transaction."""
+        encoded = [(w, k, s, json.dumps(d, allow_nan=False)) for w, k, s, d in rows]
+        with self._conn() as db:
+            db.execute("BEGIN")
+            db.executemany(
+                "INSERT INTO events (wall_s, kind, source, data) VALUES (?, ?, ?, ?)", encoded
+            )
+            db.execute("COMMIT")
+
+    def events(self, limit: int = 100) -> list[dict[str, Any]]:
+        """The latest events, newest first."""
+        rows = self._query(
+            "SELECT id, wall_s, kind, source, data FROM events ORDER BY id DESC LIMIT ?",
+            (limit,),
+        )
+        return [
+            {"id": i, "wall_s": w, "kind": k, "source": s, "data": json.loads(d)}
+            for i, w, k, s, d in rows
+        ]
+
+    # --- runs -----------------------------------------------------------------
+
+    def create_run(self, kind: str, params: Mapping[str, Any], source: str) -> int:
+        cur = self._exec(
+            "INSERT INTO runs (kind, params, status, source, created_s) VALUES (?, ?, ?, ?, ?)",
+            (kind, json.dumps(params), "running", source, time.time()),
+        )
+        assert cur.lastrowid is not None
+        return cur.lastrowid
+
+    def finish_run(self, run_id: int, status: str, message: str | None = None) -> None:
+        if status not in RUN_STATUSES:
+            raise ValueError(f"unknown run status {status!r}")
+        self._exec(
+            "UPDATE runs SET status=?, finished_s=?, message=? WHERE id=?",
+            (status, time.time(), message, run_id),
+        )
+
+    def add_point(self, run_id: int, loop: str, idx: int, data: Mapping[str, Any]) -> None:
+        """Persist one settled point at once (autocommit), so a crash cannot lose it."""
+        self._exec(
+            "INSERT INTO points (run_id, idx, loop, data) VALUES (?, ?, ?, ?)",
+            (run_id, idx, loop, json.dumps(data, allow_nan=False)),
+        )
+
+    def run(self, run_id: int) -> RunRecord | None:
+        rows = self._query(
+            "SELECT id, kind, params, status, source, created_s, finished_s, message"
+            " FROM runs WHERE id=?",
+            (run_id,),
+        )
+        return _record(rows[0]) if rows else None
+
+    def runs(self, limit: int = 100) -> list[RunRecord]:
+        rows = self._query(
+            "SELECT id, kind, params, status, source, created_s, finished_s, message"
+            " FROM runs ORDER BY id DESC LIMIT ?",
+            (limit,),
+        )
+        return [_record(r) for r in rows]
+
+    def points(self, run_id: int) -> list[dict[str, Any]]:
+        """The run's points in the order they were taken: open loop first, then closed."""
+        rows = self._query(
+            "SELECT loop, idx, data FROM points WHERE run_id=? ORDER BY rowid", (run_id,)
+        )
+        return [{"loop": lp, "idx": i, **json.loads(d)} for lp, i, d in rows]
+
+    def count_points(self, run_id: int) -> int:
+        rows = self._query("SELECT COUNT(*) FROM points WHERE run_id=?", (run_id,))
+        return int(rows[0][0])
+
+    def points_csv(self, run_id: int) -> str:
+        """The run's points as CSV, one flat column per unit-suffixed field."""
+        flat = [_flatten(p) for p in self.points(run_id)]
+        columns: list[str] = []
+        for row in flat:
+            columns.extend(c for c in row if c not in columns)
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=columns or ["loop", "idx"], lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(flat)
+        return buf.getvalue()
+
+
+def _record(row: tuple[Any, ...]) -> RunRecord:
+    i, kind, params, status, source, created, finished, message = row
+    return RunRecord(i, kind, json.loads(params), status, source, created, finished, message)
+
+
+def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """{"desired": {"x_um": 1}} -> {"desired_x_um": 1}."""
+    out: dict[str, Any] = {}
+    for key, value in d.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(_flatten(value, f"{name}_"))
+        else:
+            out[name] = value
+    return out
