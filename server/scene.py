@@ -38,7 +38,7 @@ Z_PLATFORM_MM = 3.0
 Z_CLICK_MM = 3.2
 Z_GHOST_MM = 3.4
 HINGE_SCALE_URAD = 1500.0  # hinge rotation drawn at full colour (about the largest in use)
-OUTLINE_RGB = (250, 220, 40)
+OUTLINE_RGB = (235, 175, 0)
 PRESETS = ("×1", "×30", "×300", "×1000", "×5000")
 SOURCE = "viser"
 
@@ -174,7 +174,9 @@ class StageScene:
         server.scene.set_up_direction("+z")
         server.initial_camera.position = (0.0, -50.0, 68.0)
         server.initial_camera.look_at = (0.0, 0.0, 0.0)
-        server.gui.configure_theme(control_width="small", show_share_button=False)
+        server.gui.configure_theme(
+            control_layout="floating", control_width="small", show_share_button=False
+        )
         self._build_static(server)
         self._build_moving(server)
         self._build_gui(server)
