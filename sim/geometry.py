@@ -106,13 +106,16 @@ def _residuals_and_jacobian(
 _NEWTON_M_BOUND_PER_MM = 1.0
 
 
-def _solver_constants(g: Geometry) -> tuple[float, ...]:
-    """Per-limb (A_x, A_y, c_x, c_y, α1), then L1, L2², d (µm), the linear start (9 values)
-    and the platform joint radius (mm).
+_QUAD_STEP_UM = 1.0  # finite-difference step for the second-order start
 
-    Held as plain Python floats: attribute access and numpy scalars would make the
-    scalar solve several times slower. The linear start is the exact linearisation at
-    rest as (mm, mm, rad) per µm of Δl.
+
+def _solver_constants(g: Geometry) -> tuple[float, ...]:
+    """Flat constants of the Newton solve, as plain Python floats.
+
+    Layout: per limb (A_x, A_y, c_x, c_y, α1) [0:15]; L1, L2², d in µm [15:18]; the
+    linear start [18:27] as (mm, mm, rad) per µm; the platform joint radius (mm) [27]; the
+    second-order start [28:46] as (mm, mm, rad) per µm² of (l1², l2², l3², l1l2, l1l3, l2l3).
+    Attribute access and numpy scalars would make the scalar solve several times slower.
     """
     if g._solver is not None:
         return g._solver
@@ -120,12 +123,48 @@ def _solver_constants(g: Geometry) -> tuple[float, ...]:
     for lb in g.limbs:
         values += [lb.a_mm[0], lb.a_mm[1], lb.c_mm[0], lb.c_mm[1], lb.ab_angle_rad]
     values += [g.ab_length_mm, g.bc_length_mm**2, g.lever_arm_mm * _UM_PER_MM]
-    start = linearise(g)[0] / np.array([[_UM_PER_MM], [_UM_PER_MM], [_UM_PER_MM * _URAD_PER_RAD]])
+    start = linearise(g)[0] / np.array([[_UM_PER_MM], [_UM_PER_MM], [_URAD_PER_RAD]])
     values += [float(v) for v in start.ravel()]
     values.append(g.c_radius_mm)
+    linear_only = np.array([*values, *([0.0] * 18)])
+    values += _second_order_start(linear_only)
     constants = tuple(values)
     object.__setattr__(g, "_solver", constants)
     return constants
+
+
+def _second_order_start(k: FloatArray) -> list[float]:
+    """Taylor terms ½·∂²q/∂l_i∂l_j at rest, by central differences of the exact solve.
+
+    With h = 1 µm the quotient's rounding (~1e-13 mm / h²) and truncation (h² times the
+    fourth derivative / 12) are orders below the terms (~1e-7 mm/µm²). The start then misses
+    the solution by third-order terms only (≤ 0.25 nm over 0…10 µm, 2 nm over −5…20 µm,
+    against 450 nm for the linear start), so one Newton step is enough over the stroke.
+    """
+    h = _QUAD_STEP_UM
+    eye = np.eye(3) * h
+    pairs = [(0, 1), (0, 2), (1, 2)]
+    points = [np.zeros(3), *eye, *(-eye)]
+    points += [eye[i] + sj * eye[j] for i, j in pairs for sj in (1.0, -1.0)]
+    points += [-eye[i] + sj * eye[j] for i, j in pairs for sj in (1.0, -1.0)]
+    q = _solve_many(k, np.array(points), 1e-15, 8)
+    q0, plus, minus = q[0], q[1:4], q[4:7]
+    up, down = q[7:13].reshape(3, 2, 3), q[13:19].reshape(3, 2, 3)  # [pair, sign of j, dof]
+    diag = (plus + minus - 2.0 * q0) / (2.0 * h * h)  # rows: monomials l_i², columns: dof
+    cross = (up[:, 0] - up[:, 1] - down[:, 0] + down[:, 1]) / (4.0 * h * h)
+    return [float(v) for v in np.vstack([diag, cross]).T.ravel()]
+
+
+def _start(k: tuple[float, ...], l1: float, l2: float, l3: float) -> tuple[float, float, float]:
+    """Newton start (mm, mm, rad): second-order Taylor expansion of the solution at rest."""
+    m0, m1, m2, m3, m4, m5 = l1 * l1, l2 * l2, l3 * l3, l1 * l2, l1 * l3, l2 * l3
+    x = k[18] * l1 + k[19] * l2 + k[20] * l3
+    x += k[28] * m0 + k[29] * m1 + k[30] * m2 + k[31] * m3 + k[32] * m4 + k[33] * m5
+    y = k[21] * l1 + k[22] * l2 + k[23] * l3
+    y += k[34] * m0 + k[35] * m1 + k[36] * m2 + k[37] * m3 + k[38] * m4 + k[39] * m5
+    g = k[24] * l1 + k[25] * l2 + k[26] * l3
+    g += k[40] * m0 + k[41] * m1 + k[42] * m2 + k[43] * m3 + k[44] * m4 + k[45] * m5
+    return x, y, g
 
 
 def _three_floats(values: ArrayLike) -> tuple[float, float, float]:
@@ -167,11 +206,11 @@ def forward(
     tol_mm: float = 1e-13,
     max_iter: int = 8,
 ) -> Pose:
-    """Exact forward kinematics: Newton on the loop closure from the linear start.
+    """Exact forward kinematics: Newton on the loop closure from a second-order start.
 
-    Converges quadratically: from the linear start (tens of nm away) two steps reach the
-    float floor (|f| ~ 1e-14 mm²); tol_mm bounds the error left after the last step
-    (γ is compared as arc length at the platform joint radius).
+    Converges quadratically: from the start (≤ 0.25 nm off over a 0…10 µm stroke) one step
+    reaches the float floor (|f| ~ 1e-14 mm²), two or three from further out; tol_mm bounds
+    the error left after the last step (γ counts as arc length at the platform joints).
     """
     k = _solver_constants(geometry)
     l1, l2, l3 = _three_floats(l_um)
@@ -187,9 +226,7 @@ def forward(
         k[10] + l1_len * math.cos(k[14] - l3_d),
         k[11] + l1_len * math.sin(k[14] - l3_d),
     )
-    x = k[18] * l1 + k[19] * l2 + k[20] * l3
-    y = k[21] * l1 + k[22] * l2 + k[23] * l3
-    gam = k[24] * l1 + k[25] * l2 + k[26] * l3
+    x, y, gam = _start(k, l1, l2, l3)
     stop_step_mm = math.sqrt(tol_mm / _NEWTON_M_BOUND_PER_MM)
     radius_mm = k[27]
     for _ in range(max_iter):
@@ -224,18 +261,26 @@ def forward_many(
     if not np.all(np.isfinite(ext)):
         raise ValueError("l_um must be finite")
     k = np.array(_solver_constants(geometry))
+    q = _solve_many(k, ext, tol_mm, max_iter)
+    return np.asarray(q * np.array([_UM_PER_MM, _UM_PER_MM, _URAD_PER_RAD]), dtype=np.float64)
+
+
+def _solve_many(k: FloatArray, ext: FloatArray, tol_mm: float, max_iter: int) -> FloatArray:
+    """Batched Newton from the second-order start: (x mm, y mm, γ rad) per row of ext (µm)."""
     limbs = k[:15].reshape(3, 5)  # rows (A_x, A_y, c_x, c_y, α1)
     ang = limbs[:, 4] - ext / k[17]  # (N, 3): α1_i + θA_i
     bx = limbs[:, 0] + k[15] * np.cos(ang)
     by = limbs[:, 1] + k[15] * np.sin(ang)
-    q = ext @ k[18:27].reshape(3, 3).T  # (N, 3): x mm, y mm, γ rad
+    l1, l2, l3 = ext[:, 0], ext[:, 1], ext[:, 2]
+    mono = np.column_stack([l1 * l1, l2 * l2, l3 * l3, l1 * l2, l1 * l3, l2 * l3])
+    q = ext @ k[18:27].reshape(3, 3).T + mono @ k[28:46].reshape(3, 6).T
     scale = np.array([1.0, 1.0, k[27]])
     stop_step_mm = math.sqrt(tol_mm / _NEWTON_M_BOUND_PER_MM)
     for _ in range(max_iter):
         step = _newton_steps(limbs, k[16], bx, by, q)
         q = q - step
         if len(q) == 0 or np.max(np.abs(step) * scale) < stop_step_mm:
-            return np.asarray(q * np.array([_UM_PER_MM, _UM_PER_MM, _URAD_PER_RAD]), np.float64)
+            return np.asarray(q, dtype=np.float64)
     raise ArithmeticError("loop closure did not converge for some rows of l_um")
 
 

@@ -153,6 +153,23 @@ def test_small_exact_hinge_rotations_follow_eq1_eq2() -> None:
         )
 
 
+@settings(max_examples=80, deadline=None)
+@given(l_um=arrays(np.float64, (3,), elements=st.floats(0.0, 10.0)))
+def test_one_newton_step_suffices_over_the_stroke(l_um: np.ndarray) -> None:
+    """The second-order start is within 0.3 nm, so a single step meets the tolerance."""
+    one = forward(l_um, max_iter=1)
+    assert_allclose(np.array(one), np.array(forward(l_um, tol_mm=1e-20, max_iter=12)), atol=1e-9)
+    assert_allclose(forward_many(l_um[None], max_iter=1)[0], np.array(one), atol=1e-9)
+
+
+def test_too_few_iterations_far_out_is_an_error() -> None:
+    """Far outside the stroke the start is microns off: one step cannot converge."""
+    with pytest.raises(ArithmeticError, match="did not converge"):
+        forward((60.0, -50.0, 0.0), max_iter=1)
+    with pytest.raises(ArithmeticError, match="did not converge"):
+        forward_many([(60.0, -50.0, 0.0)], max_iter=1)
+
+
 def test_forward_many_matches_the_scalar_solver() -> None:
     rng = np.random.default_rng(7)
     l_um = rng.uniform(-2.0, 17.0, (200, 3))
