@@ -131,8 +131,9 @@ class StageScene:
         self.drawn_factor = drawing.EXAGGERATION_DEFAULT  # what the last frame used
         self.frames = 0
         self._server: viser.ViserServer | None = None
-        self._h: dict[str, Any] = {}
+        self.handles: dict[str, Any] = {}  # viser handles by name, for tests and extensions
         self._stop = threading.Event()
+        self._render_lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._last_key: tuple[Any, ...] | None = None
         self._outline_key: tuple[float, float] | None = None
@@ -209,7 +210,7 @@ class StageScene:
             )
 
     def _build_moving(self, server: viser.ViserServer) -> None:
-        sc, h = server.scene, self._h
+        sc, h = server.scene, self.handles
         seg = np.zeros((9, 2, 3), dtype=np.float32)
         h["links"] = sc.add_line_segments("/stage/links", seg, (60, 70, 85), thickness=1.1)
         for i in range(3):
@@ -244,7 +245,7 @@ class StageScene:
         )
 
     def _build_gui(self, server: viser.ViserServer) -> None:
-        gui, h = server.gui, self._h
+        gui, h = server.gui, self.handles
         h["factor"] = gui.add_number(
             "Exaggeration ×",
             self.exaggeration,
@@ -273,20 +274,20 @@ class StageScene:
             self.exaggeration = min(max(k, drawing.EXAGGERATION_MIN), drawing.EXAGGERATION_MAX)
 
     def _on_factor(self, _: object) -> None:
-        self.set_exaggeration(float(self._h["factor"].value))
+        self.set_exaggeration(float(self.handles["factor"].value))
 
     def _on_preset(self, _: object) -> None:
-        self.set_exaggeration(float(str(self._h["presets"].value).lstrip("×")))
-        self._h["factor"].value = self.exaggeration
+        self.set_exaggeration(float(str(self.handles["presets"].value).lstrip("×")))
+        self.handles["factor"].value = self.exaggeration
 
     def _on_gamma(self, _: object) -> None:
-        g = float(self._h["gamma"].value)
+        g = float(self.handles["gamma"].value)
         if math.isfinite(g):
             self.click_gamma_urad = g
 
     def _on_gamma_from_setpoint(self, _: object) -> None:
         self.click_gamma_urad = float(self._loop.snapshot().setpoint.gamma_urad)
-        self._h["gamma"].value = round(self.click_gamma_urad, 3)
+        self.handles["gamma"].value = round(self.click_gamma_urad, 3)
 
     # --- clicks ---------------------------------------------------------------------
 
@@ -328,7 +329,11 @@ class StageScene:
     # --- rendering ------------------------------------------------------------------
 
     def render(self) -> None:
-        """Draw the current snapshot if anything visible changed (render thread only)."""
+        """Draw the current snapshot if anything visible changed (any thread, serialised)."""
+        with self._render_lock:
+            self._render_locked()
+
+    def _render_locked(self) -> None:
         server = self._server
         if server is None:
             return
@@ -355,7 +360,7 @@ class StageScene:
         self.frames += 1
 
     def _render_stage(self, d: drawing.StageDrawing, snap: StateSnapshot) -> None:
-        h = self._h
+        h = self.handles
         seg2 = d.link_segments_mm()
         seg = np.concatenate([seg2, np.full((9, 2, 1), Z_LINKS_MM)], axis=2)
         h["links"].points = seg.astype(np.float32)
@@ -379,7 +384,7 @@ class StageScene:
             ("setpoint", snap.setpoint, Z_GHOST_MM),
             ("measured", snap.measured, Z_GHOST_MM + 0.2),
         ):
-            handle = self._h[name]
+            handle = self.handles[name]
             handle.visible = pose is not None
             if pose is not None:
                 pos, wxyz = drawing.platform_transform(pose, k)
@@ -392,7 +397,7 @@ class StageScene:
             return
         self._outline_key = key
         segs = drawing.outline_mm(self._workspace(self.click_gamma_urad), k)
-        handle = self._h["outline"]
+        handle = self.handles["outline"]
         handle.visible = len(segs) > 0
         if len(segs):
             z = np.full((len(segs), 2, 1), Z_CLICK_MM)
@@ -400,7 +405,7 @@ class StageScene:
             handle.colors = np.tile(np.array(OUTLINE_RGB, np.uint8), (len(segs), 2, 1))
             handle.points = np.concatenate([segs, z], axis=2).astype(np.float32)
         limited = "" if k >= self.exaggeration else " (limited by the linkage's reach)"
-        self._h["info"].content = (
+        self.handles["info"].content = (
             f"Drawn at **×{k:.0f}**{limited}. Click the base plane to set x-y at "
             f"γ = {self.click_gamma_urad:.1f} µrad; the yellow outline is what is reachable "
             "there. Ghost green: setpoint; orange: measured; blue: the stage."

@@ -1,0 +1,148 @@
+"""The viser scene on the real loop (virtual clock): clicks go through the loop's
+validation, refusals name the actuator and move nothing, frames follow the stage."""
+
+from __future__ import annotations
+
+import math
+import socket
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from numpy.testing import assert_allclose
+
+from server.app import create_app
+from server.loop import ControlLoop
+from server.scene import StageScene, diverging_rgb, extension_rgb, refusal_text
+from server.settings import Settings
+from server.testing import free_port
+from sim import drawing
+from sim.types import Pose
+
+
+@pytest.fixture
+def client(tmp_path: Path) -> Iterator[TestClient]:
+    settings = Settings(clock="virtual", data_dir=tmp_path, viser_port=free_port())
+    with TestClient(create_app(settings)) as c:
+        yield c
+
+
+@pytest.fixture
+def loop(client: TestClient) -> ControlLoop:
+    lp: ControlLoop = client.app.state.loop  # type: ignore[attr-defined]
+    return lp
+
+
+@pytest.fixture
+def scene(client: TestClient) -> StageScene:
+    sc: StageScene = client.app.state.scene  # type: ignore[attr-defined]
+    return sc
+
+
+def test_viser_listens_on_loopback_only(scene: StageScene) -> None:
+    with socket.create_connection(("127.0.0.1", scene.port), timeout=2):
+        pass
+    assert scene._host == "127.0.0.1"
+
+
+def test_click_gamma_starts_mid_range(client: TestClient, scene: StageScene) -> None:
+    lo, hi = client.get("/api/workspace").json()["gamma_range_urad"]
+    assert scene.click_gamma_urad == pytest.approx(0.5 * (lo + hi), abs=0.1)
+
+
+@pytest.mark.parametrize("point_mm", [(0.0, 0.0), (1.5, -0.9), (-2.0, 1.0)])
+def test_reachable_click_sets_the_setpoint(
+    scene: StageScene, loop: ControlLoop, point_mm: tuple[float, float]
+) -> None:
+    outcome = scene.click(point_mm)
+    assert outcome.refused is None
+    expected = drawing.click_to_pose(point_mm, scene.drawn_factor, scene.click_gamma_urad)
+    assert outcome.pose == expected
+    snap = loop.advance(0.01)
+    assert_allclose(snap.setpoint, expected)
+    assert loop.check(snap.setpoint).reachable
+
+
+def test_unreachable_click_is_refused_naming_the_actuator(
+    scene: StageScene, loop: ControlLoop
+) -> None:
+    before = loop.advance(0.01)
+    outcome = scene.click((60.0, 0.0))
+    assert outcome.refused is not None
+    assert "PZT" in outcome.refused
+    after = loop.advance(0.05)
+    assert after.setpoint == before.setpoint
+    assert after.move_id == before.move_id
+
+
+def test_click_on_a_halted_stage_is_refused(scene: StageScene, loop: ControlLoop) -> None:
+    loop.halt("test")
+    before = loop.advance(0.01)
+    outcome = scene.click((0.0, 0.0))
+    assert outcome.refused is not None
+    assert "halt" in outcome.refused.lower()
+    assert loop.advance(0.01).move_id == before.move_id
+
+
+def test_frames_follow_the_stage_at_the_drawn_factor(scene: StageScene, loop: ControlLoop) -> None:
+    scene.set_exaggeration(300.0)
+    loop.request_move(Pose(5.0, -3.0, -380.0), "test")
+    snap = loop.advance(0.3)
+    scene.render()
+    k = scene.drawn_factor
+    assert k == 300.0
+    assert snap.true is not None
+    assert_allclose(
+        scene.handles["platform"].position[:2], [k * snap.true.x_um / 1e3, k * snap.true.y_um / 1e3]
+    )
+    ghost, _ = drawing.platform_transform(snap.setpoint, k)
+    assert_allclose(scene.handles["setpoint"].position[:2], ghost, rtol=1e-6)
+    frames = scene.frames
+    scene.render()  # nothing changed: no new frame is pushed
+    assert scene.frames == frames
+
+
+def test_exaggeration_is_clamped_and_limited_by_reach(scene: StageScene, loop: ControlLoop) -> None:
+    scene.set_exaggeration(1e9)
+    assert scene.exaggeration == drawing.EXAGGERATION_MAX
+    scene.set_exaggeration(math.nan)
+    assert scene.exaggeration == drawing.EXAGGERATION_MAX
+    scene.set_exaggeration(0.1)
+    assert scene.exaggeration == drawing.EXAGGERATION_MIN
+    scene.set_exaggeration(drawing.EXAGGERATION_MAX)
+    loop.request_move(Pose(10.0, 0.0, -380.0), "test")
+    loop.advance(0.3)
+    scene.render()
+    assert 1.0 < scene.drawn_factor < drawing.EXAGGERATION_MAX
+    assert "limited" in scene.handles["info"].content
+    # Clicks map through the factor actually drawn, so they land where they are seen.
+    outcome = scene.click((0.0, 0.0))
+    assert outcome.pose is not None
+
+
+def test_outline_is_the_workspace_section(client: TestClient, scene: StageScene) -> None:
+    scene.render()
+    g = scene.click_gamma_urad
+    poly = np.array(client.get(f"/api/workspace?gamma_urad={g}").json()["polygon_xy_um"])
+    pts = scene.handles["outline"].points
+    assert pts.shape == (len(poly), 2, 3)
+    assert_allclose(pts[:, 0, :2], poly * scene.drawn_factor / 1e3, rtol=1e-5, atol=1e-6)
+
+
+def test_colours() -> None:
+    assert extension_rgb(0.0, (0.0, 10.0)) == (40, 60, 160)
+    assert extension_rgb(10.0, (0.0, 10.0)) == (220, 30, 30)
+    assert extension_rgb(99.0, (0.0, 10.0)) == extension_rgb(10.0, (0.0, 10.0))
+    assert diverging_rgb(0.0, 1500.0) == (215, 215, 215)
+    hot, cold = diverging_rgb(1500.0, 1500.0), diverging_rgb(-1500.0, 1500.0)
+    assert hot[0] > hot[2]
+    assert cold[2] > cold[0]
+
+
+def test_refusal_text_reads_the_loop_check(loop: ControlLoop) -> None:
+    assert refusal_text(loop.check(Pose(0.0, 0.0, -380.0))) is None
+    text = refusal_text(loop.check(Pose(200.0, 0.0, -380.0)))
+    assert text is not None
+    assert text.startswith("PZT")
