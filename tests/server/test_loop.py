@@ -1,0 +1,182 @@
+"""The control loop on its own: stepping, faults, the request gate, the thread and shutdown."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from server.events import EventBus
+from server.loop import ControlLoop
+from server.stages import FaultError, LimitError, NotConnectedError, Readings
+from server.stages.sim import SimStage
+from sim.controller import Controller, ControllerConfig
+from sim.linear import LinearKinematics
+from sim.types import Actuators, Pose
+
+POSE = Pose(1.0, -1.0, -300.0)
+# Open loop is as good as the Jacobian: Table III's errors are ~0.15 µm, 0.1 µm, 5.5 µrad.
+OPEN_LOOP_TOL = np.array([0.5, 0.5, 15.0])
+
+
+def assert_near(actual: tuple[float, ...], expected: tuple[float, ...], tol: np.ndarray) -> None:
+    err = np.abs(np.subtract(actual, expected))
+    assert np.all(err <= tol), f"|{actual} - {expected}| = {err} > {tol}"
+
+
+class FlakyStage(SimStage):
+    """The simulated stage with a failure injected on demand (a broken cable, a bad reply)."""
+
+    def __init__(self) -> None:
+        super().__init__(seed=3)
+        self.fail_with: Exception | None = None
+        self.halts = 0
+
+    def exchange(self, targets_um: Actuators, dt_s: float) -> Readings:
+        if self.fail_with is not None:
+            raise self.fail_with
+        return super().exchange(targets_um, dt_s)
+
+    def halt(self) -> Readings:
+        self.halts += 1
+        return super().halt()
+
+
+def make_loop(stage: SimStage | None = None, clock: str = "virtual") -> ControlLoop:
+    stage = stage if stage is not None else SimStage(seed=1)
+    config = ControllerConfig(stroke=stage.info.stroke)
+    return ControlLoop(
+        stage,
+        Controller(config),
+        LinearKinematics(config.jacobian),
+        EventBus(None),
+        rate_hz=1000.0,
+        clock=clock,  # type: ignore[arg-type]
+    )
+
+
+def test_step_advances_the_stage_by_one_period() -> None:
+    loop = make_loop()
+    snaps = [loop.step() for _ in range(5)]
+    assert [s.tick for s in snaps] == [1, 2, 3, 4, 5]
+    assert_allclose([s.t_s for s in snaps], [0.001, 0.002, 0.003, 0.004, 0.005])
+    assert snaps[-1] is loop.snapshot()
+
+
+def test_move_is_applied_on_the_next_tick_and_settles() -> None:
+    loop = make_loop()
+    move_id = loop.request_move(POSE, "test")
+    assert loop.snapshot().move_id == 0
+    snap = loop.wait_on_target(move_id, timeout_s=1.0)
+    assert snap.move_id == move_id
+    assert snap.on_target
+    assert snap.t_s < 1.0
+    assert snap.true is not None
+    assert_near(snap.true, POSE, OPEN_LOOP_TOL)
+
+
+def test_unreachable_refused_before_anything_is_queued() -> None:
+    loop = make_loop()
+    with pytest.raises(LimitError) as info:
+        loop.request_move(Pose(0.0, 0.0, 100.0), "test")
+    assert info.value.violations
+    assert "PZT" in str(info.value)
+    assert loop.advance(0.01).setpoint == (0.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize(
+    ("error", "refusal"),
+    [(RuntimeError("bad reply"), FaultError), (NotConnectedError("cable"), NotConnectedError)],
+)
+def test_exception_in_a_tick_faults_halts_and_refuses_motion(
+    error: Exception, refusal: type[Exception]
+) -> None:
+    stage = FlakyStage()
+    loop = make_loop(stage)
+    loop.request_move(POSE, "test")
+    loop.advance(0.02)
+    stage.fail_with = error
+    snap = loop.step()
+    assert snap.fault is not None
+    assert type(error).__name__ in snap.fault
+    assert not snap.moving
+    if refusal is FaultError:
+        assert stage.halts == 1  # the stage was told to hold
+    with pytest.raises(refusal):
+        loop.request_move(Pose(0.0, 0.0, -200.0), "test")
+    t_faulted = snap.t_s
+    assert loop.advance(0.01).t_s == t_faulted  # a faulted loop no longer drives the stage
+    stage.fail_with = None
+    loop.reset("test")
+    snap = loop.advance(0.01)
+    assert snap.fault is None
+    assert snap.t_s > t_faulted
+    loop.request_move(Pose(0.0, 0.0, -200.0), "test")  # accepted again
+
+
+def test_fault_is_published_as_an_event() -> None:
+    stage = FlakyStage()
+    loop = make_loop(stage)
+    stage.fail_with = ZeroDivisionError("oops")
+    loop.step()
+    kinds = [e.kind for e in loop.bus.since(0)]
+    assert "fault" in kinds
+
+
+def test_a_run_holds_the_stage_and_others_are_refused() -> None:
+    loop = make_loop()
+    loop.reserve("run:1")
+    with pytest.raises(FaultError, match="held by run:1"):
+        loop.request_move(POSE, "rest:someone")
+    loop.request_move(POSE, "run:1")
+    loop.halt("rest:someone")  # a halt is always accepted, even from others
+    with pytest.raises(FaultError):
+        loop.request_move(POSE, "run:1")
+    loop.release("run:1")
+
+
+def test_reset_keeps_the_loop_mode_and_the_position() -> None:
+    loop = make_loop()
+    loop.set_mode("closed", "test")
+    loop.wait_on_target(loop.request_move(POSE, "test"), 1.0)
+    loop.halt("test")
+    loop.advance(0.01)
+    loop.reset("test")
+    snap = loop.advance(0.05)
+    assert snap.mode == "closed"
+    assert_near(snap.setpoint, POSE, OPEN_LOOP_TOL)
+    assert snap.true is not None
+    assert_near(snap.true, POSE, OPEN_LOOP_TOL)
+
+
+def test_thread_paces_ticks_to_the_wall_clock_and_stops_cleanly() -> None:
+    stage = FlakyStage()
+    loop = make_loop(stage, clock="wall")
+    loop.start()
+    try:
+        t0 = time.perf_counter()
+        time.sleep(0.3)
+        snap = loop.snapshot()
+        elapsed = time.perf_counter() - t0
+    finally:
+        loop.stop()
+    assert not loop.running
+    assert not any(t.name == "control-loop" for t in threading.enumerate())
+    # Fixed deadlines: the tick count follows the wall clock (missed deadlines are counted).
+    assert snap.tick + snap.stats.overruns == pytest.approx(elapsed * 1000, rel=0.2)
+    assert snap.t_s == pytest.approx(elapsed, rel=0.2)
+    assert snap.stats.window > 0
+    assert stage.halts >= 1  # the stage is left holding at shutdown
+
+
+def test_wait_on_the_wall_clock_uses_the_thread() -> None:
+    loop = make_loop(clock="wall")
+    loop.start()
+    try:
+        snap = loop.wait_on_target(loop.request_move(POSE, "test"), timeout_s=3.0)
+    finally:
+        loop.stop()
+    assert snap.on_target

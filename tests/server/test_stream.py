@@ -1,0 +1,98 @@
+"""The websocket /ws: states at a fixed rate, events, many clients, slow ones fall behind."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from fastapi.testclient import TestClient
+from starlette.testclient import WebSocketTestSession
+
+from server.api.ws import StreamClient
+from server.app import create_app
+from server.loop import ControlLoop
+from server.settings import Settings
+
+
+def _next(ws: WebSocketTestSession, kind: str, limit: int = 300) -> dict[str, Any]:
+    for _ in range(limit):
+        msg: dict[str, Any] = ws.receive_json()
+        if msg["type"] == kind:
+            return msg
+    raise AssertionError(f"no {kind} message in {limit}")
+
+
+def test_states_arrive_at_the_configured_rate(tmp_path: Path) -> None:
+    settings = Settings(clock="virtual", data_dir=tmp_path, view3d=False, ws_hz=50.0)
+    with TestClient(create_app(settings)) as client, client.websocket_connect("/ws") as ws:
+        first = ws.receive_json()
+        assert first["type"] == "state"
+        assert set(first["data"]) >= {"t_s", "loop", "setpoint", "measured", "actuators"}
+        t0 = time.perf_counter()
+        for _ in range(10):
+            _next(ws, "state")
+        rate = 10 / (time.perf_counter() - t0)
+    assert rate == pytest.approx(50.0, rel=0.35)
+
+
+def test_state_follows_the_loop(client: TestClient, loop: ControlLoop) -> None:
+    with client.websocket_connect("/ws") as ws:
+        loop.advance(0.05)
+        for _ in range(20):
+            state = _next(ws, "state")["data"]
+            if state["tick"] == 50:
+                break
+        assert state["t_s"] == pytest.approx(0.05)
+
+
+def test_moves_and_faults_arrive_as_events(
+    client: TestClient, loop: ControlLoop, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    with client.websocket_connect("/ws") as ws:
+        move_id = client.post("/api/move", json={"x_um": 1, "y_um": 0, "gamma_urad": -300}).json()[
+            "move_id"
+        ]
+        event = _next(ws, "event")["data"]
+        assert event["kind"] == "move"
+        assert event["data"]["move_id"] == move_id
+        assert event["source"].startswith("rest:")
+
+        def broken(*args: object) -> None:
+            raise OSError("amplifier not answering")
+
+        monkeypatch.setattr(loop.stage, "exchange", broken)
+        loop.step()
+        event = _next(ws, "event")["data"]
+        assert event["kind"] == "fault"
+        assert "amplifier not answering" in event["data"]["message"]
+
+
+def test_many_clients_each_get_the_stream(client: TestClient) -> None:
+    sessions = [client.websocket_connect("/ws") for _ in range(5)]
+    opened = [s.__enter__() for s in sessions]
+    try:
+        for ws in opened:
+            assert _next(ws, "state")["type"] == "state"
+        client.post("/api/halt")
+        for ws in opened:
+            assert _next(ws, "event")["data"]["kind"] == "halt"
+    finally:
+        for s in sessions:
+            s.__exit__(None, None, None)
+
+
+def test_a_slow_client_keeps_only_the_newest_state() -> None:
+    async def scenario() -> StreamClient:
+        client = StreamClient(ws=None)  # type: ignore[arg-type]  # never pumped: a stalled peer
+        for i in range(5):
+            client.offer(f"state {i}", [f"event {i}"] * 100)
+        return client
+
+    client = asyncio.run(scenario())
+    assert client.state == "state 4"
+    assert client.dropped_states == 4
+    assert len(client.events) == 256  # bounded: the oldest events go first
+    assert client.events[-1] == "event 4"
