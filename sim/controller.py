@@ -27,6 +27,10 @@ Triple = tuple[float, float, float]
 Flags = tuple[bool, bool, bool]
 # Outer integration waits until the servo error is within this many tolerances.
 _GATE = 2.0
+# Clipping by less than this is rounding at a limit one asked for, not saturation.
+_SAT_UM = 1e-9
+# On-target hysteresis: a settled axis drops out only beyond this many tolerances.
+_HOLD_WINDOW = 2.0
 
 
 def _default_jacobian() -> FloatArray:
@@ -151,6 +155,11 @@ class Controller:
         if self.mode == "open":
             self._integ = [0.0, 0.0, 0.0]  # the correction belonged to the old point
         self._in_tol_s = [0.0, 0.0, 0.0]
+        # The servo is now behind the new feed-forward: the next update sees the move's
+        # full servo error, so neither ONT nor the outer integral fires before arrival.
+        lo, hi = self.config.stroke.min_um, self.config.stroke.max_um
+        ff = _mat_vec(self._jinv, [self.setpoint[i] + self._integ[i] for i in range(3)])
+        self._targets = (min(max(ff[0], lo), hi), min(max(ff[1], lo), hi), min(max(ff[2], lo), hi))
 
     def update(
         self, strain_um: Sequence[float], sensor_pose: Pose | None, dt_s: float
@@ -170,11 +179,9 @@ class Controller:
             self._last_error = err
             # Integrate only once the actuators have (nearly) arrived: during the inner
             # servo's transient the pose error is not the Jacobian's, and would wind up.
-            gate = [abs(servo_err[i]) <= _GATE * cfg.tolerance[i] for i in range(3)]
-            trial = [
-                self._integ[i] + (cfg.ki_per_s[i] * dt_s * err[i] if gate[i] else 0.0)
-                for i in range(3)
-            ]
+            arrived = all(abs(servo_err[i]) <= _GATE * cfg.tolerance[i] for i in range(3))
+            ki_dt = dt_s if arrived else 0.0
+            trial = [self._integ[i] + cfg.ki_per_s[i] * ki_dt * err[i] for i in range(3)]
             cmd = [sp[i] + cfg.kp[i] * err[i] + trial[i] for i in range(3)]
         else:
             err = servo_err
@@ -183,7 +190,11 @@ class Controller:
         raw = _mat_vec(self._jinv, cmd)
         lo, hi = cfg.stroke.min_um, cfg.stroke.max_um
         targets = (min(max(raw[0], lo), hi), min(max(raw[1], lo), hi), min(max(raw[2], lo), hi))
-        saturated = (targets[0] != raw[0], targets[1] != raw[1], targets[2] != raw[2])
+        saturated = (
+            abs(targets[0] - raw[0]) > _SAT_UM,
+            abs(targets[1] - raw[1]) > _SAT_UM,
+            abs(targets[2] - raw[2]) > _SAT_UM,
+        )
         if closed and any(saturated):
             # Anti-windup by back-calculation: the integral is held to what the clipped
             # actuators can deliver, so it never winds up beyond the stroke.
@@ -192,16 +203,20 @@ class Controller:
         else:
             self._integ = list(trial)
         self._targets = targets
-        flags = self._on_target(err, dt_s, any(saturated))
+        flags = self._on_target(err, dt_s)
         return ControllerOutput(targets, all(flags), flags, saturated)
 
-    def _on_target(self, err: Sequence[float], dt_s: float, saturated: bool) -> Flags:
+    def _on_target(self, err: Sequence[float], dt_s: float) -> Flags:
         """Per-DOF |error| within tolerance for settle_s: the pose error from the probes in
         closed loop, else the servo error mapped to the end-effector through J."""
         tol, settle = self.config.tolerance, self.config.settle_s
         flags = []
         for i in range(3):
-            inside = abs(err[i]) <= tol[i] and not saturated
+            # Once settled, an axis stays on target within a wider window: a single noisy
+            # probe reading must not make ONT flicker.
+            settled = self._in_tol_s[i] >= settle - 1e-12
+            window = tol[i] * (_HOLD_WINDOW if settled else 1.0)
+            inside = abs(err[i]) <= window
             self._in_tol_s[i] = self._in_tol_s[i] + dt_s if inside else 0.0
             flags.append(inside and self._in_tol_s[i] >= settle - 1e-12)
         return (flags[0], flags[1], flags[2])

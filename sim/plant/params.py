@@ -48,10 +48,10 @@ class PlantParams:
     strain_noise_um: float = 0.002  # rms per sample, full-bridge conditioner
     # Gauge reading vs tip extension: a smooth curve orthogonal to a straight line over the
     # stroke (so eq. 5 stays the best fit), peak deviation ~2 % of stroke; per actuator.
-    input_nonlinearity: tuple[float, float, float] = (0.08, -0.07, 0.06)
+    input_nonlinearity: tuple[float, float, float] = (0.09, -0.08, 0.07)
     # Rotation gain drops when limbs push together (γ·(1 − κ·Σ l_i l_j / S²)): invisible
     # to single-PZT sweeps, it is the rotation-gain mismatch of Table III's open loop.
-    rotation_coupling: float = 0.012
+    rotation_coupling: float = 0.017
     # --- mechanism ---
     jacobian: FloatArray = field(default_factory=lambda: paper.JACOBIAN_EXPERIMENTAL.copy())
     stiffness_n_per_m: FloatArray = field(default_factory=lambda: paper.STIFFNESS_N_PER_M.copy())

@@ -1,0 +1,88 @@
+"""``microstage experiment random-points``: Tables II/III on the simulated stage."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Any
+
+from sim import paper
+from sim.controller import LoopMode
+from sim.experiments.random_points import DEFAULT_SETTLE_S, random_points
+from sim.types import POSE_FIELDS
+
+NAME = "random-points"
+HELP = "Tables II/III: N random reachable points, end-effector open and closed loop"
+
+_LOOPS: dict[str, tuple[LoopMode, ...]] = {
+    "open": ("open",),
+    "closed": ("closed",),
+    "both": ("open", "closed"),
+}
+_UNITS = {"x_um": "µm", "y_um": "µm", "gamma_urad": "µrad"}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--n", type=int, default=11, help="number of points (default 11)")
+    parser.add_argument("--seed", type=int, default=1, help="points and noise seed (default 1)")
+    parser.add_argument("--loop", choices=tuple(_LOOPS), default="both", help="default both")
+    parser.add_argument(
+        "--settle-s",
+        type=float,
+        default=DEFAULT_SETTLE_S,
+        help=f"time at each point before the reading, s (default {DEFAULT_SETTLE_S:g})",
+    )
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    if args.n < 1:
+        raise ValueError("--n must be at least 1")
+    if not args.settle_s > 0:
+        raise ValueError("--settle-s must be positive")
+    start = time.perf_counter()
+    result = random_points(args.n, args.seed, _LOOPS[args.loop], settle_s=args.settle_s)
+    out = result.to_dict()
+    out["wall_s"] = time.perf_counter() - start
+    return out
+
+
+def _points_table(mode: str, loop: dict[str, Any]) -> list[str]:
+    lines = [
+        f"end-effector {mode} loop",
+        f"{'pt':>3} {'x desired':>10} {'x meas':>9} {'y desired':>10} {'y meas':>9}"
+        f" {'γ desired':>10} {'γ meas':>9} {'|Δx| µm':>8} {'|Δy| µm':>8} {'|Δγ| µrad':>9}",
+    ]
+    for i, p in enumerate(loop["points"], start=1):
+        d, m, e = p["desired"], p["measured"], p["abs_error"]
+        lines.append(
+            f"{i:>3} {d['x_um']:10.3f} {m['x_um']:9.3f} {d['y_um']:10.3f} {m['y_um']:9.3f}"
+            f" {d['gamma_urad']:10.2f} {m['gamma_urad']:9.2f}"
+            f" {e['x_um']:8.3f} {e['y_um']:8.3f} {e['gamma_urad']:9.2f}"
+        )
+    return lines
+
+
+def render(result: dict[str, Any]) -> str:
+    loops = result["loops"]
+    lines = [
+        f"Tables II/III on the simulated stage: {result['n']} random points, seed {result['seed']}"
+        f" ({result['simulated_s']:.1f} s simulated in {result['wall_s']:.2f} s)",
+        "",
+    ]
+    for mode, loop in loops.items():
+        lines += [*_points_table(mode, loop), ""]
+    head = f"{'Table III: mean |error|':26}"
+    for mode in loops:
+        head += f"{mode + ' ours':>14}{mode + ' true':>14}{mode + ' paper':>14}"
+    lines.append(head)
+    for f in POSE_FIELDS:
+        row = f"{f.split('_')[0] + ' (' + _UNITS[f] + ')':26}"
+        for mode, loop in loops.items():
+            ref = paper.TABLE3_MEAN_ABS_ERROR[mode][f]
+            ours, true = loop["mean_abs_error"][f], loop["mean_true_abs_error"][f]
+            row += f"{ours:14.3f}{true:14.4f}{ref:14.2f}"
+        lines.append(row)
+    lines.append(
+        "ours: one eddy-current reading per point, as the paper; true: the simulator's truth."
+    )
+    return "\n".join(lines)

@@ -1,0 +1,165 @@
+"""Tables II/III: the end-effector sent to N random reachable points, open and closed loop.
+
+Protocol (section 6): for each point the controller is given the desired pose; after a
+settling time the pose is read once from the eddy-current probes (as the paper's single
+readings) and, because this is a simulator, also taken from the truth. The means of the
+absolute errors per DOF are Table III's numbers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sim import paper
+from sim.controller import Controller, ControllerConfig, LoopMode
+from sim.linear import LinearKinematics
+from sim.plant import DEFAULT_STROKE, PlantParams, SimulatedStage
+from sim.plant.closed_loop import ClosedLoop
+from sim.types import POSE_FIELDS, FloatArray, Pose
+from sim.workspace import StrokeRange
+
+DEFAULT_SETTLE_S = 0.3  # the outer PI settles in ~0.15 s; twice that before reading
+
+
+def draw_points(
+    n: int,
+    seed: int,
+    kin: LinearKinematics | None = None,
+    stroke: StrokeRange = DEFAULT_STROKE,
+    margin_um: float = 0.5,
+) -> list[Pose]:
+    """N poses reachable with ``kin`` (eq. 5 by default), with a margin to every limit.
+
+    Drawn uniformly in the actuator box shrunk by margin_um and mapped through the
+    Jacobian, so each point leaves the closed loop room to correct the model's error.
+    """
+    if n < 1:
+        raise ValueError("require n >= 1")
+    if not 0 <= 2 * margin_um < stroke.max_um - stroke.min_um:
+        raise ValueError("margin_um must leave part of the stroke")
+    k = kin if kin is not None else LinearKinematics(paper.JACOBIAN_EXPERIMENTAL)
+    rng = np.random.default_rng(seed)
+    ext = rng.uniform(stroke.min_um + margin_um, stroke.max_um - margin_um, size=(n, 3))
+    return [Pose(*(float(v) for v in p)) for p in k.forward(ext)]
+
+
+@dataclass(frozen=True)
+class PointResult:
+    """One point: desired, measured (one probe reading) and true pose."""
+
+    desired: Pose
+    measured: Pose
+    true: Pose
+
+    @property
+    def abs_error(self) -> Pose:
+        return Pose(*np.abs(np.subtract(self.measured, self.desired)).tolist())
+
+    @property
+    def true_abs_error(self) -> Pose:
+        return Pose(*np.abs(np.subtract(self.true, self.desired)).tolist())
+
+
+@dataclass(frozen=True)
+class LoopSummary:
+    """Table III for one loop mode: per-DOF mean absolute errors, measured and true."""
+
+    points: tuple[PointResult, ...]
+    mean_abs_error: Pose
+    mean_true_abs_error: Pose
+
+
+def summarize(points: Sequence[PointResult]) -> LoopSummary:
+    """Per-DOF means of |measured − desired| and |true − desired| (µm, µm, µrad)."""
+    if not points:
+        raise ValueError("no points to summarize")
+    meas = np.mean([p.abs_error for p in points], axis=0)
+    true = np.mean([p.true_abs_error for p in points], axis=0)
+    return LoopSummary(tuple(points), Pose(*meas.tolist()), Pose(*true.tolist()))
+
+
+def run_loop(
+    points: Sequence[Pose],
+    mode: LoopMode,
+    seed: int,
+    params: PlantParams | None = None,
+    config: ControllerConfig | None = None,
+    settle_s: float = DEFAULT_SETTLE_S,
+) -> LoopSummary:
+    """Visit the points in order on a fresh stage (from rest) in one loop mode."""
+    stage = SimulatedStage(params, seed=seed)
+    ctrl = Controller(config)
+    ctrl.set_mode(mode)
+    loop = ClosedLoop(stage, ctrl)
+    results = []
+    for desired in points:
+        ctrl.set_setpoint(desired)
+        r = loop.run(settle_s)
+        results.append(PointResult(desired, r.sensor_pose, r.true_pose))
+    return summarize(results)
+
+
+@dataclass(frozen=True)
+class RandomPointsResult:
+    seed: int
+    n: int
+    simulated_s: float
+    loops: dict[str, LoopSummary]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "seed": self.seed,
+            "n": self.n,
+            "simulated_s": self.simulated_s,
+            "loops": {mode: _summary_dict(s) for mode, s in self.loops.items()},
+        }
+
+
+def _pose_dict(p: Pose) -> dict[str, float]:
+    return dict(zip(POSE_FIELDS, (float(v) for v in p), strict=True))
+
+
+def _summary_dict(s: LoopSummary) -> dict[str, Any]:
+    return {
+        "points": [
+            {
+                "desired": _pose_dict(p.desired),
+                "measured": _pose_dict(p.measured),
+                "true": _pose_dict(p.true),
+                "abs_error": _pose_dict(p.abs_error),
+            }
+            for p in s.points
+        ],
+        "mean_abs_error": _pose_dict(s.mean_abs_error),
+        "mean_true_abs_error": _pose_dict(s.mean_true_abs_error),
+    }
+
+
+def random_points(
+    n: int = 11,
+    seed: int = 1,
+    loops: Sequence[LoopMode] = ("open", "closed"),
+    params: PlantParams | None = None,
+    config: ControllerConfig | None = None,
+    settle_s: float = DEFAULT_SETTLE_S,
+) -> RandomPointsResult:
+    """Tables II/III's protocol: the same N points in every requested loop mode."""
+    cfg = config if config is not None else ControllerConfig()
+    points = draw_points(n, seed, LinearKinematics(cfg.jacobian), cfg.stroke)
+    results: dict[str, LoopSummary] = {
+        m: run_loop(points, m, seed, params, cfg, settle_s) for m in loops
+    }
+    return RandomPointsResult(seed, n, n * settle_s * len(loops), results)
+
+
+def table3_ratio(result: RandomPointsResult) -> dict[str, FloatArray]:
+    """Our measured mean errors over the paper's Table III, per loop mode (x, y, γ)."""
+    out = {}
+    for mode, s in result.loops.items():
+        ref = paper.TABLE3_MEAN_ABS_ERROR[mode]
+        out[mode] = np.array(s.mean_abs_error) / np.array([ref[f] for f in POSE_FIELDS])
+    return out

@@ -1,0 +1,152 @@
+"""Step response of the stage: a PZT step or a pose step, end-effector open and closed loop.
+
+The stage starts at rest; at t = 0 the controller gets the new setpoint, and the run is
+recorded tick by tick (1 kHz). Settling time and overshoot are taken on the true pose
+against its final value (mean of the last 10 %), with a band of 2 % of the step or the
+controller's on-target tolerance, whichever is larger; the final error is against the
+desired pose, which in open loop holds the Jacobian's error.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sim.controller import Controller, ControllerConfig, LoopMode
+from sim.plant import PlantParams, SimulatedStage
+from sim.plant.closed_loop import ClosedLoop, Trace
+from sim.types import POSE_FIELDS, FloatArray, Pose
+
+_BAND_FRACTION = 0.02
+_MIN_STEP = 1e-9
+
+
+def pzt_step_pose(pzt: int, um: float, config: ControllerConfig | None = None) -> Pose:
+    """The pose the controller's Jacobian assigns to PZT ``pzt`` (1…3) at ``um`` µm alone."""
+    if pzt not in (1, 2, 3):
+        raise ValueError("pzt must be 1, 2 or 3")
+    cfg = config if config is not None else ControllerConfig()
+    ext = np.zeros(3)
+    ext[pzt - 1] = um
+    return Pose(*(float(v) for v in cfg.jacobian @ ext))
+
+
+@dataclass(frozen=True)
+class StepMetrics:
+    settling_s: tuple[float, float, float]  # per DOF; 0 when the DOF does not move
+    overshoot_percent: tuple[float, float, float]
+    final_error: Pose  # true − desired at the end
+    on_target_s: float | None  # first time from which the controller's ONT stays true
+
+
+def _metrics(trace: Trace, start: FloatArray, desired: Pose, tol: Sequence[float]) -> StepMetrics:
+    y = trace.true_pose
+    tail = max(1, len(y) // 10)
+    final = y[-tail:].mean(axis=0)
+    settling, overshoot = [], []
+    for k in range(3):
+        step = final[k] - start[k]
+        if abs(step) < _MIN_STEP:
+            settling.append(0.0)
+            overshoot.append(0.0)
+            continue
+        band = max(_BAND_FRACTION * abs(step), tol[k])
+        outside = np.nonzero(np.abs(y[:, k] - final[k]) > band)[0]
+        settling.append(float(trace.t_s[outside[-1]]) if len(outside) else 0.0)
+        peak = np.max((y[:, k] - start[k]) / step)
+        overshoot.append(float(max(0.0, peak - 1.0) * 100.0))
+    off = np.nonzero(trace.on_target < 0.5)[0]
+    if len(off) == 0:
+        ont: float | None = 0.0
+    elif off[-1] + 1 < len(trace.t_s):
+        ont = float(trace.t_s[off[-1] + 1])
+    else:
+        ont = None
+    return StepMetrics(
+        (settling[0], settling[1], settling[2]),
+        (overshoot[0], overshoot[1], overshoot[2]),
+        Pose(*(y[-1] - np.array(desired)).tolist()),
+        ont,
+    )
+
+
+@dataclass(frozen=True)
+class StepRun:
+    mode: LoopMode
+    trace: Trace
+    metrics: StepMetrics
+
+
+def step_run(
+    desired: Pose,
+    mode: LoopMode,
+    duration_s: float = 0.3,
+    seed: int = 1,
+    params: PlantParams | None = None,
+    config: ControllerConfig | None = None,
+) -> StepRun:
+    """Record the response from rest to ``desired`` in one loop mode."""
+    stage = SimulatedStage(params, seed=seed)
+    ctrl = Controller(config)
+    ctrl.set_mode(mode)
+    loop = ClosedLoop(stage, ctrl)
+    start = np.array(stage.readings().true_pose)
+    ctrl.set_setpoint(desired)
+    trace = loop.record(duration_s)
+    return StepRun(mode, trace, _metrics(trace, start, desired, ctrl.config.tolerance))
+
+
+@dataclass(frozen=True)
+class StepResult:
+    desired: Pose
+    pzt: int | None
+    um: float | None
+    duration_s: float
+    runs: tuple[StepRun, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "desired": _pose(self.desired),
+            "pzt": self.pzt,
+            "um": self.um,
+            "duration_s": self.duration_s,
+            "loops": {r.mode: _run_dict(r) for r in self.runs},
+        }
+
+
+def _pose(p: Sequence[float]) -> dict[str, float]:
+    return dict(zip(POSE_FIELDS, (float(v) for v in p), strict=True))
+
+
+def _run_dict(r: StepRun) -> dict[str, Any]:
+    m, t = r.metrics, r.trace
+    return {
+        "settling_s": _pose(m.settling_s),
+        "overshoot_percent": _pose(m.overshoot_percent),
+        "final_error": _pose(m.final_error),
+        "on_target_s": m.on_target_s,
+        "trace": {
+            "t_s": t.t_s.tolist(),
+            **{f: t.true_pose[:, k].tolist() for k, f in enumerate(POSE_FIELDS)},
+            "measured": {f: t.sensor_pose[:, k].tolist() for k, f in enumerate(POSE_FIELDS)},
+            "strain_um": t.strain_um.tolist(),
+        },
+    }
+
+
+def step(
+    desired: Pose,
+    loops: Sequence[LoopMode] = ("open", "closed"),
+    duration_s: float = 0.3,
+    seed: int = 1,
+    pzt: int | None = None,
+    um: float | None = None,
+) -> StepResult:
+    """The step response in each loop mode (pzt/um only label a PZT step)."""
+    if not (np.isfinite(duration_s) and duration_s > 0):
+        raise ValueError("require duration_s > 0")
+    runs = tuple(step_run(desired, m, duration_s, seed) for m in loops)
+    return StepResult(desired, pzt, um, duration_s, runs)
