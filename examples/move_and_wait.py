@@ -45,8 +45,10 @@ def session(api: httpx.Client) -> dict[str, Any]:
     show("closed loop, same target", moved["state"])
 
     run_id = api.post("/api/runs", json={"n": 3, "seed": 1, "loop": "both"}).json()["id"]
-    while (run := api.get(f"/api/runs/{run_id}").json())["status"] == "running":
+    run: dict[str, Any] = api.get(f"/api/runs/{run_id}").json()
+    while run["status"] == "running":
         time.sleep(0.25)
+        run = api.get(f"/api/runs/{run_id}").json()
     print(f"run {run_id}: {run['status']}, {run['points_done']} points")
     for mode, err in run["mean_abs_error"].items():
         paper = run["paper_mean_abs_error"][mode]

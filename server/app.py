@@ -19,9 +19,14 @@ from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.encoders import jsonable_encoder
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, RedirectResponse
+from fastapi.responses import JSONResponse, RedirectResponse, Response
+from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match, Mount
+from starlette.types import Scope
 
 import server
 from server import viser_proxy
@@ -137,6 +142,46 @@ async def _invalid(request: Request, exc: Exception) -> JSONResponse:
     return JSONResponse({"detail": _finite(jsonable_encoder(exc.errors()))}, status_code=422)
 
 
+async def _http_error(request: Request, exc: Exception) -> Response:
+    """An API body that cannot even be decoded is invalid input (422) like any other."""
+    assert isinstance(exc, StarletteHTTPException)
+    if exc.status_code == 400 and request.url.path.startswith("/api/"):
+        reason = {"type": "body_unreadable", "loc": ["body"], "msg": str(exc.detail)}
+        return JSONResponse({"detail": [reason]}, status_code=422)
+    if exc.status_code == 405:  # Starlette names only the first route's methods
+        allowed = _allowed_methods(request)
+        return JSONResponse({"detail": exc.detail}, 405, headers={"Allow": ", ".join(allowed)})
+    return await http_exception_handler(request, exc)
+
+
+def _allowed_methods(request: Request) -> list[str]:
+    """Every method some route of the app serves at this path."""
+    methods: set[str] = set()
+    for route in request.app.router.routes:
+        if isinstance(route, APIRoute) and route.path_regex.fullmatch(request.url.path):
+            methods |= route.methods or set()
+    return sorted(methods)
+
+
+class PageMount(Mount):
+    """The static page at ``/``, for GET and HEAD outside the API only.
+
+    A plain mount at ``/`` matches every path and method, so an ``OPTIONS /api/move``
+    would get the static files' 405 (``Allow: GET, HEAD``) instead of the route's own.
+    """
+
+    def matches(self, scope: Scope) -> tuple[Match, Scope]:
+        path = scope.get("path", "")
+        if scope["type"] != "http" or scope.get("method") not in ("GET", "HEAD"):
+            return Match.NONE, {}
+        if path.startswith(_API_PREFIXES) or path == "/ws":
+            return Match.NONE, {}
+        return super().matches(scope)
+
+
+_API_PREFIXES = ("/api/", "/ws/")
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The console's app on the given settings (a token is generated off loopback)."""
     settings = ensure_token(settings if settings is not None else Settings())
@@ -149,6 +194,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.add_exception_handler(StageError, _stage_error)
     app.add_exception_handler(RequestValidationError, _invalid)
+    app.add_exception_handler(StarletteHTTPException, _http_error)
     for module in (state, motion, runs, ws):
         app.include_router(module.router)
     # --- 3D view: server/viser_proxy.py ---
@@ -157,7 +203,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(TokenMiddleware, token=settings.token_value())
     page = web_dir()
     if page is not None:  # after every API route: the static mount catches all paths
-        app.mount("/", StaticFiles(directory=page, html=True), name="web")
+        app.router.routes.append(
+            PageMount("/", app=StaticFiles(directory=page, html=True), name="web")
+        )
     else:
 
         @app.get("/", include_in_schema=False)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
 from sim.types import Pose
 
@@ -20,6 +20,16 @@ MAX_URAD = 100_000.0
 Um = Annotated[float, Field(ge=-MAX_UM, le=MAX_UM, allow_inf_nan=False)]
 Urad = Annotated[float, Field(ge=-MAX_URAD, le=MAX_URAD, allow_inf_nan=False)]
 LoopName = Literal["open", "closed"]
+
+
+def _integral(value: object) -> object:
+    """JSON Schema's integer includes 70.0; a bool or a string is still refused."""
+    if isinstance(value, float) and not isinstance(value, bool) and value.is_integer():
+        return int(value)
+    return value
+
+
+Integral = BeforeValidator(_integral)
 
 
 class _Strict(BaseModel):
@@ -59,8 +69,8 @@ class RunIn(_Strict):
     """The Tables II/III protocol: ``n`` random reachable points, per loop mode."""
 
     kind: Literal["random_points"] = "random_points"
-    n: Annotated[int, Field(ge=1, le=100)] = 11
-    seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 1
+    n: Annotated[int, Field(ge=1, le=100), Integral] = 11
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1), Integral] = 1
     loop: Literal["open", "closed", "both"] = "both"
     settle_timeout_s: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 5.0
 
@@ -164,14 +174,17 @@ class ErrorOut(BaseModel):
     violations: list[ViolationOut] = []
 
 
+Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
+
+
 class WorkspaceOut(BaseModel):
     gamma_urad: float
     stroke_min_um: float
     stroke_max_um: float
-    x_um: tuple[float, float]
-    y_um: tuple[float, float]
-    gamma_range_urad: tuple[float, float]
-    polygon_xy_um: list[tuple[float, float]] = Field(
+    x_um: Pair = Field(description="(min, max) over the whole workspace")
+    y_um: Pair
+    gamma_range_urad: Pair
+    polygon_xy_um: list[Pair] = Field(
         description="reachable x-y polygon at gamma_urad, counter-clockwise; empty outside"
     )
 

@@ -59,8 +59,8 @@ async def workspace(
         gamma_urad=gamma_urad,
         stroke_min_um=stroke.min_um,
         stroke_max_um=stroke.max_um,
-        x_um=ext.x_um,
-        y_um=ext.y_um,
-        gamma_range_urad=ext.gamma_urad,
-        polygon_xy_um=[(float(x), float(y)) for x, y in poly],
+        x_um=list(ext.x_um),
+        y_um=list(ext.y_um),
+        gamma_range_urad=list(ext.gamma_urad),
+        polygon_xy_um=[[float(x), float(y)] for x, y in poly],
     )
