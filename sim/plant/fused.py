@@ -10,7 +10,7 @@ order, so it reproduces the step-by-step path (tests hold them together).
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -18,34 +18,6 @@ from sim.controller import _GATE, _HOLD_WINDOW, _SAT_UM, Controller
 from sim.plant import kernel
 from sim.plant.stage import SimulatedStage
 from sim.types import FloatArray
-
-
-def _pose_scalar(
-    q: FloatArray,
-    skew: FloatArray,
-    jg: FloatArray,
-    hess: FloatArray,
-    tinv: FloatArray,
-    kappa: float,
-    span: float,
-    out: FloatArray,
-) -> None:
-    """``mechanics.pose_from_lever`` as scalar loops (exact geometry to second order)."""
-    v = np.zeros(3)
-    le = np.zeros(3)
-    for i in range(3):
-        for j in range(3):
-            v[i] += skew[i, j] * q[j]
-            le[i] += tinv[i, j] * q[j]
-    for k in range(3):
-        acc = 0.0
-        for i in range(3):
-            acc += jg[k, i] * v[i]
-            for j in range(3):
-                acc += 0.5 * hess[k, i, j] * v[i] * v[j]
-        out[k] = acc
-    cross = le[0] * le[1] + le[1] * le[2] + le[2] * le[0]
-    out[2] *= 1.0 - kappa * cross / (span * span)
 
 
 def _ctrl_update(
@@ -146,24 +118,24 @@ def _fused(
             steps, targets, servo_on, vset, strain_noise[k * steps : (k + 1) * steps],
             x, volts, integ, play, gauge, ad, bd, thresholds, pars,
         )  # fmt: skip
-        _pose_scalar(x[:3], skew, jg, hess, tinv, kappa, span, pose)
+        _pose(x[:3], skew, jg, hess, tinv, kappa, span, pose)
         for i in range(3):
             sensor[i] = pose[i] + sensor_noise[k, i]
 
 
-def _compile() -> tuple[Callable[..., None], Callable[..., None]]:
-    global _pose_scalar, _ctrl_update
+def _compile() -> Callable[..., None]:
+    global _ctrl_update
     if not kernel.COMPILED:  # pragma: no cover - numba is a declared dependency
-        return kernel.servo_run, _fused
+        return _fused
     import numba
 
     jit: Any = numba.njit(cache=True, nogil=True)
-    _pose_scalar = jit(_pose_scalar)
     _ctrl_update = jit(_ctrl_update)
-    return kernel.servo_run, jit(_fused)
+    return cast(Callable[..., None], jit(_fused))
 
 
-_servo, _fused_compiled = _compile()
+_servo, _pose = kernel.servo_run, kernel.pose_scalar
+_fused_compiled = _compile()
 
 
 def _controller_arrays(ctrl: Controller) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -205,16 +177,7 @@ def run_fused(stage: SimulatedStage, ctrl: Controller, n_ticks: int) -> FloatArr
     sensor_noise = np.asarray(stage.params.sensor_noise) * stage._rng_sensor.standard_normal(
         (n_ticks, 3)
     )
-    mech = stage.mechanism
-    span = stage.stroke.max_um - stage.stroke.min_um
-    geo = (
-        np.ascontiguousarray(mech.skew),
-        np.ascontiguousarray(mech.geometry_jacobian),
-        np.ascontiguousarray(mech.geometry_hessian),
-        np.ascontiguousarray(stage._lever_to_l),
-        float(stage.params.rotation_coupling),
-        float(span),
-    )
+    geo = stage._geo
     _fused_compiled(
         n_ticks, steps, dt, ctrl.mode == "closed", np.array(ctrl.setpoint), cst, cfg, jac,
         jinv, flags, sensor, strain_noise, sensor_noise, stage.servo, stage.voltage_set,

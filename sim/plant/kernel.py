@@ -156,13 +156,51 @@ def _servo_run_scalar(
         x[:] = x_new
 
 
-def _compile() -> tuple[Callable[..., None], bool]:
+def _pose_scalar(
+    q: FloatArray,
+    skew: FloatArray,
+    jg: FloatArray,
+    hess: FloatArray,
+    tinv: FloatArray,
+    kappa: float,
+    span: float,
+    out: FloatArray,
+) -> None:
+    """``mechanics.pose_from_lever`` as scalar loops (exact geometry to second order)."""
+    v = np.zeros(3)
+    le = np.zeros(3)
+    for i in range(3):
+        for j in range(3):
+            v[i] += skew[i, j] * q[j]
+            le[i] += tinv[i, j] * q[j]
+    for k in range(3):
+        acc = 0.0
+        for i in range(3):
+            acc += jg[k, i] * v[i]
+            for j in range(3):
+                acc += 0.5 * hess[k, i, j] * v[i] * v[j]
+        out[k] = acc
+    cross = le[0] * le[1] + le[1] * le[2] + le[2] * le[0]
+    out[2] *= 1.0 - kappa * cross / (span * span)
+
+
+def _tip_scalar(
+    x: FloatArray, volts: FloatArray, play: FloatArray, pars: FloatArray, out: FloatArray
+) -> None:
+    """True tip extensions l = a u + b q (µm) of a state: no noise, no gauge curve."""
+    n_ops = play.shape[1]
+    for i in range(3):
+        u = pars[7] * (pars[5] * volts[i] + pars[6] * play[i].sum() / n_ops)
+        out[i] = pars[8] * u + pars[9] * x[i]
+
+
+def _compile() -> tuple[Callable[..., None], Callable[..., None], Callable[..., None], bool]:
     try:
         import numba
     except ImportError:  # pragma: no cover - numba is a declared dependency
-        return _servo_run_scalar, False
-    jitted: Any = numba.njit(cache=True, nogil=True)(_servo_run_scalar)
-    return jitted, True
+        return _servo_run_scalar, _pose_scalar, _tip_scalar, False
+    jit: Any = numba.njit(cache=True, nogil=True)
+    return jit(_servo_run_scalar), jit(_pose_scalar), jit(_tip_scalar), True
 
 
-servo_run, COMPILED = _compile()
+servo_run, pose_scalar, tip_scalar, COMPILED = _compile()

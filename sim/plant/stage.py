@@ -9,13 +9,14 @@ probes), so a run is reproducible and ``reset`` continues the same streams.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from sim.plant import kernel
-from sim.plant.mechanics import Mechanism, build_mechanism, pose_from_lever
+from sim.plant.mechanics import Mechanism, build_mechanism
 from sim.plant.params import PlantParams
 from sim.types import FloatArray, Pose
 from sim.workspace import StrokeRange
@@ -89,6 +90,16 @@ class SimulatedStage:
         self._ad = np.ascontiguousarray(self.mechanism.ad)
         self._bd = np.ascontiguousarray(self.mechanism.bd)
         self._lever_to_l = np.linalg.inv(self.mechanism.transmission)
+        mech = self.mechanism
+        # Arguments of kernel.pose_scalar after q: the output map of mechanics.pose_from_lever.
+        self._geo = (
+            np.ascontiguousarray(mech.skew),
+            np.ascontiguousarray(mech.geometry_jacobian),
+            np.ascontiguousarray(mech.geometry_hessian),
+            self._lever_to_l,
+            float(self.params.rotation_coupling),
+            float(self.stroke.max_um - self.stroke.min_um),
+        )
         strain_seq, sensor_seq = np.random.SeedSequence(seed).spawn(2)
         self._rng_strain = np.random.Generator(np.random.PCG64(strain_seq))
         self._rng_sensor = np.random.Generator(np.random.PCG64(sensor_seq))
@@ -142,11 +153,17 @@ class SimulatedStage:
         return int(n)
 
     def _check_targets(self, targets_um: Sequence[float] | FloatArray) -> FloatArray:
-        t = _triple(targets_um, "targets_um")
+        # Scalar Python: this runs every outer tick, and numpy's small-array calls cost more.
+        if len(targets_um) != 3:
+            raise ValueError(f"targets_um needs 3 values, got {len(targets_um)}")
         lo, hi = self.stroke.min_um, self.stroke.max_um
-        if np.any(t < lo - _STROKE_TOL_UM) or np.any(t > hi + _STROKE_TOL_UM):
-            raise ValueError(f"targets_um {t.tolist()} outside the stroke {lo:g}…{hi:g} µm")
-        return np.clip(t, lo, hi)
+        t = [float(v) for v in targets_um]
+        for v in t:
+            if not (lo - _STROKE_TOL_UM <= v <= hi + _STROKE_TOL_UM):  # False for NaN too
+                if not math.isfinite(v):
+                    raise ValueError("targets_um must be finite")
+                raise ValueError(f"targets_um {t} outside the stroke {lo:g}…{hi:g} µm")
+        return np.array([min(max(v, lo), hi) for v in t])
 
     def advance(self, targets_um: Sequence[float], dt_s: float) -> PlantReadings:
         """Run the inner PI servo (10 kHz) and the mechanism for dt_s (whole servo periods)."""
@@ -167,21 +184,21 @@ class SimulatedStage:
     # ----- outputs -----
     def true_tip_um(self) -> FloatArray:
         """True tip extensions l = a u + b q (µm) of the present state."""
-        pr = self.pars
-        k = kernel.P
-        h = pr[k["weight_linear"]] * self.volts + pr[k["weight_play"]] * self.play.mean(axis=1)
-        u = pr[k["free_um_per_v"]] * h
-        return np.asarray(pr[k["tip_from_free"]] * u + pr[k["tip_from_lever"]] * self.x[:3])
+        out = np.empty(3)
+        kernel.tip_scalar(self.x, self.volts, self.play, self.pars, out)
+        return out
 
     def true_pose_array(self) -> FloatArray:
-        """True pose (x µm, y µm, γ µrad) of the present state."""
-        span = self.stroke.max_um - self.stroke.min_um
-        return pose_from_lever(self.mechanism, self.x[:3], self.params.rotation_coupling, span)
+        """True pose (x µm, y µm, γ µrad) of the present state (``pose_from_lever``)."""
+        out = np.empty(3)
+        kernel.pose_scalar(self.x[:3], *self._geo, out)
+        return out
 
     def readings(self) -> PlantReadings:
         """Current readings; no time passes and no noise is drawn."""
         true_pose = self.true_pose_array()
         sensed = true_pose + self._sensor_noise
+        on = self.servo > 0.5
         return PlantReadings(
             t_s=self.t_s,
             strain_um=_as_triple(self.gauge),
@@ -189,9 +206,5 @@ class SimulatedStage:
             sensor_pose=Pose(*_as_triple(sensed)),
             true_pose=Pose(*_as_triple(true_pose)),
             true_l_um=_as_triple(self.true_tip_um()),
-            servo_on=(
-                bool(self.servo[0] > 0.5),
-                bool(self.servo[1] > 0.5),
-                bool(self.servo[2] > 0.5),
-            ),
+            servo_on=(bool(on[0]), bool(on[1]), bool(on[2])),
         )

@@ -1,0 +1,122 @@
+"""The 10 kHz kernel: compiled and numpy reference agree; servo modes; output maps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose
+
+from sim import geometry
+from sim.plant import PlantParams, SimulatedStage, kernel
+from sim.plant.mechanics import pose_from_lever
+
+
+def _state(stage: SimulatedStage) -> list[np.ndarray]:
+    return [a.copy() for a in (stage.x, stage.volts, stage.integ, stage.play, stage.gauge)]
+
+
+def _run(fn, stage: SimulatedStage, state: list[np.ndarray], targets, on, vset, noise) -> None:  # type: ignore[no-untyped-def]
+    x, volts, integ, play, gauge = state
+    fn(len(noise), np.asarray(targets, float), np.asarray(on, float), np.asarray(vset, float),
+       noise, x, volts, integ, play, gauge, stage._ad, stage._bd, stage.thresholds_v,
+       stage.pars)  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("targets", "on", "vset"),
+    [
+        ([5.0, 2.0, 9.5], [1, 1, 1], [0, 0, 0]),  # servo on, a large step: slew and ringing
+        ([10.0, 10.0, 10.0], [1, 1, 1], [0, 0, 0]),  # near the amplifier limit: anti-windup
+        ([0.0, 0.0, 0.0], [0, 1, 0], [120.0, 0.0, -20.0]),  # voltage mode with hysteresis
+    ],
+)
+def test_compiled_kernel_matches_numpy_reference(targets, on, vset) -> None:  # type: ignore[no-untyped-def]
+    stage = SimulatedStage(seed=1)
+    noise = 0.002 * np.random.default_rng(0).standard_normal((3000, 3))
+    a, b = _state(stage), _state(stage)
+    _run(kernel.servo_run, stage, a, targets, on, vset, noise)
+    _run(kernel.servo_run_reference, stage, b, targets, on, vset, noise)
+    for got, want in zip(a, b, strict=True):
+        assert_allclose(got, want, rtol=1e-10, atol=1e-10)
+    assert not np.allclose(a[0], 0.0)  # the run moved the mechanism
+
+
+def test_kernel_is_compiled_with_numba() -> None:
+    assert kernel.COMPILED
+
+
+def test_servo_off_holds_the_voltage_and_on_again_is_bumpless() -> None:
+    stage = SimulatedStage(PlantParams(strain_noise_um=0.0), seed=0)
+    stage.advance([6.0, 6.0, 6.0], 0.1)
+    held = stage.readings()
+    stage.set_servo((True, False, True))
+    r = stage.advance([6.0, 6.0, 6.0], 0.05)
+    assert r.servo_on == (True, False, True)
+    assert r.voltage_v[1] == pytest.approx(held.voltage_v[1])
+    stage.set_servo(True)
+    r = stage.advance([6.0, 6.0, 6.0], 0.001)
+    assert_allclose(r.voltage_v, held.voltage_v, atol=0.5)
+    with pytest.raises(ValueError, match="bool"):
+        stage.set_servo((True, False))  # type: ignore[arg-type]
+
+
+def test_voltage_is_clipped_to_the_amplifier_range_and_slews() -> None:
+    stage = SimulatedStage(seed=0)
+    stage.set_servo(False)
+    stage.set_voltage([500.0, -500.0, 60.0])
+    r = stage.advance([0, 0, 0], 0.0001)
+    slew = stage.params.slew_v_per_s * 1e-4
+    assert_allclose(r.voltage_v, [slew, -slew, slew])
+    r = stage.advance([0, 0, 0], 0.01)
+    assert_allclose(r.voltage_v, [120.0, -20.0, 60.0])
+    # 30 W at 120 V into 1.4 µF: the full span takes about 0.8 ms.
+    assert 100e3 < stage.params.slew_v_per_s < 300e3
+
+
+@given(l1=st.floats(-2.0, 12.0), l2=st.floats(-2.0, 12.0), l3=st.floats(-2.0, 12.0))
+@settings(max_examples=40, deadline=None)
+def test_quadratic_geometry_matches_exact_loop_closure(l1: float, l2: float, l3: float) -> None:
+    stage = _STAGE
+    mech = stage.mechanism
+    q = mech.transmission @ np.array([l1, l2, l3])
+    got = pose_from_lever(mech, q, 0.0, 10.0)
+    exact = np.array(geometry.forward(mech.skew @ q))
+    assert_allclose(got, exact, atol=1e-3)  # 1 nm, 1 nrad: far below any noise
+
+
+_STAGE = SimulatedStage(seed=0)
+
+
+def test_rotation_coupling_vanishes_on_single_pzt_sweeps() -> None:
+    mech = _STAGE.mechanism
+    q = mech.transmission @ np.array([0.0, 8.0, 0.0])
+    assert_allclose(pose_from_lever(mech, q, 0.5, 10.0), pose_from_lever(mech, q, 0.0, 10.0))
+    q = mech.transmission @ np.array([8.0, 8.0, 8.0])
+    ratio = pose_from_lever(mech, q, 0.017, 10.0)[2] / pose_from_lever(mech, q, 0.0, 10.0)[2]
+    assert ratio == pytest.approx(1 - 0.017 * 3 * 0.64)
+
+
+def test_gauge_non_linearity_is_orthogonal_to_a_line_over_the_stroke() -> None:
+    pars = _STAGE.pars
+    ext = np.linspace(0.0, 10.0, 2001)[:, None] * np.ones(3)
+    dev = kernel.gauge_curve_um(ext, pars) - ext
+    slope_bias = (dev * ext).sum(axis=0) / (ext * ext).sum(axis=0)
+    assert np.all(np.abs(slope_bias) < 1e-3)
+    peak = np.abs(dev).max(axis=0) / 10.0
+    assert np.all((peak >= 0.01) & (peak <= 0.03))  # 1–3 % of stroke
+
+
+def test_compiled_outputs_match_the_numpy_output_map() -> None:
+    stage = SimulatedStage(seed=2)
+    r = stage.advance([7.0, 2.0, 9.0], 0.02)
+    span = stage.stroke.max_um - stage.stroke.min_um
+    want = pose_from_lever(stage.mechanism, stage.x[:3], stage.params.rotation_coupling, span)
+    assert_allclose(r.true_pose, want, rtol=1e-12, atol=1e-12)
+    u = stage.pars[kernel.P["free_um_per_v"]] * (
+        stage.pars[kernel.P["weight_linear"]] * stage.volts
+        + stage.pars[kernel.P["weight_play"]] * stage.play.mean(axis=1)
+    )
+    tip = stage.mechanism.tip_from_free * u + stage.mechanism.tip_from_lever * stage.x[:3]
+    assert_allclose(r.true_l_um, tip, rtol=1e-12)
