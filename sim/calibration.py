@@ -38,31 +38,38 @@ class JacobianFit:
     n_points: int
 
 
+def sweep_points(
+    stage: SimulatedStage, targets_um: FloatArray, settle_s: float = 0.05, readings: int = 20
+) -> Sweep:
+    """Hold each row of targets_um (N, 3) for settle_s, then average ``readings`` readings
+    taken 1 ms apart (the DS1104 sampling the probes): gauge extensions and probe pose."""
+    if readings < 1:
+        raise ValueError("require readings >= 1")
+    l_rows, pose_rows = [], []
+    for targets in np.asarray(targets_um, dtype=np.float64):
+        stage.advance(targets, settle_s)
+        rs = [stage.advance(targets, 0.001) for _ in range(readings)]
+        l_rows.append(np.mean([r.strain_um for r in rs], axis=0))
+        pose_rows.append(np.mean([r.sensor_pose for r in rs], axis=0))
+    return Sweep(np.array(l_rows), np.array(pose_rows))
+
+
 def sweep_stage(
     stage: SimulatedStage,
     levels_um: Sequence[float],
     settle_s: float = 0.05,
     readings: int = 20,
 ) -> Sweep:
-    """Step each PZT over levels_um (others at the stroke minimum), averaging readings.
-
-    The readings are one per servo-rate-independent ms after settling (the DS1104's
-    sampling of the probes); the stage is left at rest afterwards.
-    """
-    if readings < 1:
-        raise ValueError("require readings >= 1")
+    """Step each PZT over levels_um with the others at the stroke minimum (Figure 5),
+    back to rest between PZTs, and average the readings at every step."""
     rest = stage.stroke.min_um
-    l_rows, pose_rows = [], []
+    parts = []
     for pzt in range(3):
-        for level in levels_um:
-            targets = [rest, rest, rest]
-            targets[pzt] = float(level)
-            stage.advance(targets, settle_s)
-            rs = [stage.advance(targets, 0.001) for _ in range(readings)]
-            l_rows.append(np.mean([r.strain_um for r in rs], axis=0))
-            pose_rows.append(np.mean([r.sensor_pose for r in rs], axis=0))
+        targets = np.full((len(levels_um), 3), rest)
+        targets[:, pzt] = levels_um
+        parts.append(sweep_points(stage, targets, settle_s, readings))
         stage.advance([rest, rest, rest], settle_s)
-    return Sweep(np.array(l_rows), np.array(pose_rows))
+    return Sweep(np.vstack([p.l_um for p in parts]), np.vstack([p.pose for p in parts]))
 
 
 def fit_jacobian(sweep: Sweep) -> JacobianFit:

@@ -14,9 +14,10 @@ from typing import Any
 import numpy as np
 
 from sim import paper
-from sim.calibration import JacobianFit, calibrate
+from sim.calibration import JacobianFit, calibrate, sweep_points
 from sim.controller import ControllerConfig
 from sim.experiments.random_points import DEFAULT_SETTLE_S, draw_points, run_loop
+from sim.experiments.sweep import CurveSpec
 from sim.linear import LinearKinematics
 from sim.plant import PlantParams, SimulatedStage
 from sim.types import POSE_FIELDS, FloatArray, Pose
@@ -64,3 +65,23 @@ def calibration_experiment(
         )
         errors[name] = summary.mean_abs_error
     return CalibrationResult(fit, errors)
+
+
+def simulated_curves(
+    seed: int = 1, readings: int = 20, params: PlantParams | None = None
+) -> list[CurveSpec]:
+    """Figure 5's two measured curves, from the simulated stage: what the eddy-current
+    probes read as one PZT extends (the paper's "experiments"), and the linear model with
+    the Jacobian identified from the calibration sweeps ("after calibration")."""
+    fit = calibrate(SimulatedStage(params, seed=seed), readings=readings)
+    identified = LinearKinematics(fit.jacobian)
+
+    def measured(l_um: FloatArray) -> FloatArray:
+        stage = SimulatedStage(params, seed=seed)
+        sw = sweep_points(stage, np.asarray(l_um, dtype=np.float64), readings=readings)
+        return sw.pose
+
+    return [
+        CurveSpec("simulated_measured", "simulated stage, eddy-current probes", measured),
+        CurveSpec("calibrated", "linear model after calibration", identified.forward),
+    ]

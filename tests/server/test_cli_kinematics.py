@@ -82,7 +82,7 @@ def test_sweep_json_curves(capsys: pytest.CaptureFixture[str]) -> None:
     assert out["pzt"] == 2
     assert out["l_um"] == [float(i) for i in range(11)]
     names = [c["name"] for c in out["curves"]]
-    assert names == ["nonlinear", "linear_eq3"]
+    assert names == ["nonlinear", "linear_eq3", "simulated_measured", "calibrated"]
     eq3 = out["curves"][1]
     assert_allclose(eq3["x_um"][10], 10.0 * paper.JACOBIAN_THEORETICAL[0, 1])
 

@@ -7,7 +7,8 @@ import logging
 from typing import Any
 
 from sim import paper
-from sim.experiments.sweep import sweep
+from sim.experiments.sweep import default_curves, sweep
+from sim.plant import DEFAULT_STROKE
 
 NAME = "sweep"
 HELP = "Figure 5: PZT i extended 0 … 10 µm in 1 µm steps, pose of each model"
@@ -26,10 +27,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--plot", metavar="FILE", help="also draw the figure (FILE.png, .svg or .pdf)"
     )
+    parser.add_argument(
+        "--models-only",
+        action="store_true",
+        help="leave out the simulated stage's measured and calibrated curves",
+    )
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    result = sweep(args.pzt, args.stroke_um, args.step_um).to_dict()
+    curves = default_curves()
+    if not args.models_only and args.stroke_um <= DEFAULT_STROKE.max_um:
+        from sim.experiments.calibrate import simulated_curves
+
+        curves += simulated_curves()
+    result = sweep(args.pzt, args.stroke_um, args.step_um, curves).to_dict()
     if args.plot:
         # Imported here: matplotlib is an optional extra and slow to import.
         from server.cli.plotting import plot_sweep
