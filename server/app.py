@@ -11,6 +11,7 @@ import asyncio
 import contextlib
 import logging
 import math
+import os
 import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -48,6 +49,7 @@ log = logging.getLogger(__name__)
 # The loop thread must get the GIL back within a fraction of its 1 ms period; Python's
 # default switch interval (5 ms) would let a busy request handler hold it far longer.
 _SWITCH_INTERVAL_S = 0.0005
+_EVENT_LOOP_NICE = -10
 
 
 def web_dir() -> Path | None:
@@ -68,8 +70,27 @@ def build_loop(settings: Settings, bus: EventBus) -> ControlLoop:
     controller = Controller(config)
     kinematics = LinearKinematics(config.jacobian)
     return ControlLoop(
-        stage, controller, kinematics, bus, rate_hz=settings.loop_hz, clock=settings.clock
+        stage,
+        controller,
+        kinematics,
+        bus,
+        rate_hz=settings.loop_hz,
+        clock=settings.clock,
+        realtime=settings.realtime,
     )
+
+
+def _favour_event_loop() -> None:
+    """Raise this (the event loop's) thread's priority above ordinary processes.
+
+    The loop thread is SCHED_FIFO, but it must take the interpreter lock from whichever
+    thread holds it, usually this one; on a busy machine a holder preempted by other
+    processes would keep the loop waiting for milliseconds (priority inversion).
+    """
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, _EVENT_LOOP_NICE)  # Linux: this thread only
+    except (AttributeError, OSError) as exc:
+        log.info("event loop keeps its priority (%s)", exc)
 
 
 @asynccontextmanager
@@ -88,6 +109,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     previous_switch = sys.getswitchinterval()
     if settings.clock == "wall":
         sys.setswitchinterval(_SWITCH_INTERVAL_S)
+    if settings.realtime and settings.clock == "wall":
+        _favour_event_loop()
     loop.start()
     stream = asyncio.create_task(broadcaster.run(), name="ws-broadcast")
     bus.publish("server_start", "server", stage=settings.stage, loop_hz=settings.loop_hz)

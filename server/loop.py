@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import queue
 import threading
 import time
@@ -71,6 +72,7 @@ class ControlLoop:
         bus: EventBus,
         rate_hz: float = 1000.0,
         clock: ClockName = "wall",
+        realtime: bool = False,
     ) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError("require rate_hz > 0")
@@ -78,6 +80,7 @@ class ControlLoop:
         self.bus = bus
         self.rate_hz = rate_hz
         self.clock: ClockName = clock
+        self.realtime = realtime
         self._ctl = controller
         self.kinematics = kinematics
         self._period_s = 1.0 / rate_hz
@@ -133,6 +136,8 @@ class ControlLoop:
         return self._thread is not None and self._thread.is_alive()
 
     def _run(self) -> None:
+        if self.realtime:
+            _raise_priority()
         period = self._period_s
         deadline = time.perf_counter() + period
         while not self._stop.is_set():
@@ -386,3 +391,18 @@ class ControlLoop:
 
 
 _AXIS_FIELD: dict[str, str] = {"x": "x_um", "y": "y_um", "gamma": "gamma_urad"}
+_RT_PRIORITY = 10  # low among real-time priorities: above every ordinary process
+
+
+def _raise_priority() -> None:
+    """Ask Linux to schedule this thread first (SCHED_FIFO), as a servo thread should.
+
+    A tick takes a tenth of its period and the thread sleeps to the next deadline, so
+    it cannot hog a core; without the privilege (CAP_SYS_NICE) it stays an ordinary thread.
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(_RT_PRIORITY))
+    except (AttributeError, OSError) as exc:
+        log.info("control loop runs at normal priority (no SCHED_FIFO: %s)", exc)
+    else:
+        log.info("control loop thread scheduled SCHED_FIFO, priority %d", _RT_PRIORITY)

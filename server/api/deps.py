@@ -1,4 +1,8 @@
-"""Dependencies of the routers as named type aliases, read from ``app.state``."""
+"""Dependencies of the routers as named type aliases, read from ``app.state``.
+
+They are ``async`` on purpose: FastAPI runs a plain ``def`` dependency in its thread
+pool, which costs more than the whole of a state read.
+"""
 
 from __future__ import annotations
 
@@ -16,32 +20,32 @@ from server.store import Store
 _MAX_CLIENT = 64
 
 
-def get_loop(conn: HTTPConnection) -> ControlLoop:
+async def get_loop(conn: HTTPConnection) -> ControlLoop:
     loop: ControlLoop = conn.app.state.loop
     return loop
 
 
-def get_store(conn: HTTPConnection) -> Store:
+async def get_store(conn: HTTPConnection) -> Store:
     store: Store = conn.app.state.store
     return store
 
 
-def get_runs(conn: HTTPConnection) -> RunManager:
+async def get_runs(conn: HTTPConnection) -> RunManager:
     runs: RunManager = conn.app.state.runs
     return runs
 
 
-def get_settings(conn: HTTPConnection) -> Settings:
+async def get_settings(conn: HTTPConnection) -> Settings:
     settings: Settings = conn.app.state.settings
     return settings
 
 
-def get_encoder(conn: HTTPConnection) -> StateEncoder:
+async def get_encoder(conn: HTTPConnection) -> StateEncoder:
     encoder: StateEncoder = conn.app.state.state_encoder
     return encoder
 
 
-def client_name(conn: HTTPConnection) -> str:
+async def client_name(conn: HTTPConnection) -> str:
     """Who asked, for the event log: an ``X-Client`` header if given, else the peer address."""
     named = conn.headers.get("x-client", "").strip()[:_MAX_CLIENT]
     peer = conn.client.host if conn.client else "unknown"

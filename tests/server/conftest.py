@@ -40,6 +40,6 @@ def loop(client: TestClient) -> ControlLoop:
 @pytest.fixture
 def live_url(tmp_path: Path) -> Iterator[str]:
     """A real uvicorn on a free loopback port, the loop thread on the wall clock."""
-    app = create_app(Settings(data_dir=tmp_path, view3d=False))
+    app = create_app(Settings(data_dir=tmp_path, view3d=False, realtime=False))
     with serve_in_thread(app) as url:
         yield url

@@ -25,6 +25,15 @@ def _next(ws: WebSocketTestSession, kind: str, limit: int = 300) -> dict[str, An
     raise AssertionError(f"no {kind} message in {limit}")
 
 
+def _event(ws: WebSocketTestSession, kind: str, limit: int = 300) -> dict[str, Any]:
+    """The next event of this kind (others, such as server_start, may come first)."""
+    for _ in range(limit):
+        data: dict[str, Any] = _next(ws, "event")["data"]
+        if data["kind"] == kind:
+            return data
+    raise AssertionError(f"no {kind} event in {limit}")
+
+
 def test_states_arrive_at_the_configured_rate(tmp_path: Path) -> None:
     settings = Settings(clock="virtual", data_dir=tmp_path, view3d=False, ws_hz=50.0)
     with TestClient(create_app(settings)) as client, client.websocket_connect("/ws") as ws:
@@ -55,8 +64,7 @@ def test_moves_and_faults_arrive_as_events(
         move_id = client.post("/api/move", json={"x_um": 1, "y_um": 0, "gamma_urad": -300}).json()[
             "move_id"
         ]
-        event = _next(ws, "event")["data"]
-        assert event["kind"] == "move"
+        event = _event(ws, "move")
         assert event["data"]["move_id"] == move_id
         assert event["source"].startswith("rest:")
 
@@ -65,8 +73,7 @@ def test_moves_and_faults_arrive_as_events(
 
         monkeypatch.setattr(loop.stage, "exchange", broken)
         loop.step()
-        event = _next(ws, "event")["data"]
-        assert event["kind"] == "fault"
+        event = _event(ws, "fault")
         assert "amplifier not answering" in event["data"]["message"]
 
 
@@ -78,7 +85,7 @@ def test_many_clients_each_get_the_stream(client: TestClient) -> None:
             assert _next(ws, "state")["type"] == "state"
         client.post("/api/halt")
         for ws in opened:
-            assert _next(ws, "event")["data"]["kind"] == "halt"
+            assert _event(ws, "halt")["source"].startswith("rest:")
     finally:
         for s in sessions:
             s.__exit__(None, None, None)
