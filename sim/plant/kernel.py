@@ -1,10 +1,12 @@
 """The 10 kHz loop of the plant: strain gauge, PI servo, amplifier, hysteresis, mechanics.
 
-Two implementations of the same step, which tests hold to agree:
-
-- ``servo_run_reference``: numpy, vectorised over the three actuators, easy to read;
-- ``servo_run``: the same arithmetic as scalar loops, compiled by numba (``cache=True``)
-  when numba is importable, else the plain-Python function.
+Everything numba compiles lives in this one file, because numba's cache checks only the
+file of the function it compiles: a caller in another file would keep a stale callee.
+``servo_run`` (the 10 kHz plant), ``pose_scalar`` and ``tip_scalar`` (its outputs) and
+``loop_run`` (controller and plant fused, for ``sim.plant.fused``) are scalar loops,
+compiled with ``cache=True`` when numba is importable, else plain Python. Their numpy
+references are ``sim.plant.reference.servo_run_reference`` and
+``sim.plant.mechanics.pose_from_lever``; tests hold each pair together.
 
 One servo period, in order (sample, compute, actuate: a one-period delay as on the DSP):
 1. the gauge reads the tip l = a u + b q plus its non-linearity ε(l) and noise;
@@ -47,55 +49,44 @@ PARS = (
 P = {name: i for i, name in enumerate(PARS)}
 
 
-def gauge_curve_um(l_um: FloatArray, pars: FloatArray) -> FloatArray:
-    """Gauge reading of tip extensions l (µm) without noise: l + a_i·S·p((l − l₀)/S).
-
-    p(s) = s² − ¾s is orthogonal to s on [0, 1], so a straight line through the origin
-    fitted over the stroke keeps the true slope: eq. 5 remains the best linear fit.
-    """
-    s = (l_um - pars[P["stroke_min_um"]]) / pars[P["stroke_span_um"]]
-    a = pars[P["nl_1"] : P["nl_3"] + 1]
-    return np.asarray(l_um + a * pars[P["stroke_span_um"]] * (s * s - 0.75 * s))
-
-
-def servo_run_reference(
-    n_steps: int,
-    targets_um: FloatArray,
-    servo_on: FloatArray,
-    voltage_set_v: FloatArray,
-    noise_um: FloatArray,
+def _actuator_step(
+    i: int,
+    target_um: float,
+    on: bool,
+    voltage_set_v: float,
+    noise_um: float,
     x: FloatArray,
     volts: FloatArray,
     integ: FloatArray,
     play: FloatArray,
     gauge: FloatArray,
-    ad: FloatArray,
-    bd: FloatArray,
+    u: FloatArray,
     thresholds_v: FloatArray,
     pars: FloatArray,
 ) -> None:
-    """Advance the plant by n_steps servo periods, in place (numpy reference)."""
-    kp, ki_ts = pars[P["kp_v_per_um"]], pars[P["ki_ts_v_per_um"]]
-    vmin, vmax = pars[P["voltage_min_v"]], pars[P["voltage_max_v"]]
-    slew = pars[P["slew_v_per_step"]]
-    w_lin, w_play = pars[P["weight_linear"]], pars[P["weight_play"]]
-    d, a, b = pars[P["free_um_per_v"]], pars[P["tip_from_free"]], pars[P["tip_from_lever"]]
-    on = servo_on > 0.5
-    for k in range(n_steps):
-        u = d * (w_lin * volts + w_play * play.mean(axis=1))
-        gauge[:] = gauge_curve_um(a * u + b * x[:3], pars) + noise_um[k]
-        err = targets_um - gauge
-        trial = integ + ki_ts * err
+    """Steps 1–4 for actuator i: gauge sample, PI servo, amplifier, hysteresis → u[i]."""
+    kp, ki_ts, vmin, vmax, slew = pars[0], pars[1], pars[2], pars[3], pars[4]
+    tip = pars[8] * u[i] + pars[9] * x[i]
+    s = (tip - pars[13]) / pars[14]
+    gauge[i] = tip + pars[10 + i] * pars[14] * (s * s - 0.75 * s) + noise_um
+    if on:
+        err = target_um - gauge[i]
+        trial = integ[i] + ki_ts * err
         vc = trial + kp * err
-        hold = ((vc > vmax) & (err > 0)) | ((vc < vmin) & (err < 0))
-        integ[:] = np.where(on & ~hold, trial, integ)
-        vc = np.where(on, np.clip(integ + kp * err, vmin, vmax), np.clip(voltage_set_v, vmin, vmax))
-        volts[:] = np.clip(volts + np.clip(vc - volts, -slew, slew), vmin, vmax)
-        play[:] = np.maximum(
-            volts[:, None] - thresholds_v, np.minimum(volts[:, None] + thresholds_v, play)
-        )
-        u = d * (w_lin * volts + w_play * play.mean(axis=1))
-        x[:] = ad @ x + bd @ u
+        if not ((vc > vmax and err > 0.0) or (vc < vmin and err < 0.0)):
+            integ[i] = trial
+        vc = min(max(integ[i] + kp * err, vmin), vmax)
+    else:
+        vc = min(max(voltage_set_v, vmin), vmax)
+    v = min(max(volts[i] + min(max(vc - volts[i], -slew), slew), vmin), vmax)
+    volts[i] = v
+    n_ops = thresholds_v.shape[0]
+    acc = 0.0
+    for j in range(n_ops):
+        z = max(v - thresholds_v[j], min(v + thresholds_v[j], play[i, j]))
+        play[i, j] = z
+        acc += z
+    u[i] = pars[7] * (pars[5] * v + pars[6] * acc / n_ops)
 
 
 def _servo_run_scalar(
@@ -114,39 +105,17 @@ def _servo_run_scalar(
     thresholds_v: FloatArray,
     pars: FloatArray,
 ) -> None:
-    """The same step as ``servo_run_reference`` written as scalar loops for numba."""
-    kp, ki_ts, vmin, vmax, slew = pars[0], pars[1], pars[2], pars[3], pars[4]
-    w_lin, w_play, d, a, b = pars[5], pars[6], pars[7], pars[8], pars[9]
-    l0, span = pars[13], pars[14]
-    n_ops = thresholds_v.shape[0]
+    """Advance the plant n_steps servo periods in place (scalar loops for numba)."""
     u = np.empty(3)
     x_new = np.empty(6)
-    for i in range(3):
-        u[i] = d * (w_lin * volts[i] + w_play * play[i].sum() / n_ops)
+    _tip_free(volts, play, pars, u)
     for k in range(n_steps):
         for i in range(3):
-            tip = a * u[i] + b * x[i]
-            s = (tip - l0) / span
-            gauge[i] = tip + pars[10 + i] * span * (s * s - 0.75 * s) + noise_um[k, i]
-            if servo_on[i] > 0.5:
-                err = targets_um[i] - gauge[i]
-                trial = integ[i] + ki_ts * err
-                vc = trial + kp * err
-                if not ((vc > vmax and err > 0.0) or (vc < vmin and err < 0.0)):
-                    integ[i] = trial
-                vc = min(max(integ[i] + kp * err, vmin), vmax)
-            else:
-                vc = min(max(voltage_set_v[i], vmin), vmax)
-            v = volts[i] + min(max(vc - volts[i], -slew), slew)
-            v = min(max(v, vmin), vmax)
-            volts[i] = v
-            acc = 0.0
-            for j in range(n_ops):
-                z = max(v - thresholds_v[j], min(v + thresholds_v[j], play[i, j]))
-                play[i, j] = z
-                acc += z
-            u[i] = d * (w_lin * v + w_play * acc / n_ops)
-        for r in range(6):
+            _actuator_step(
+                i, targets_um[i], servo_on[i] > 0.5, voltage_set_v[i], noise_um[k, i],
+                x, volts, integ, play, gauge, u, thresholds_v, pars,
+            )  # fmt: skip
+        for r in range(6):  # step 5: exact ZOH of the mechanism
             acc = 0.0
             for c in range(6):
                 acc += ad[r, c] * x[c]
@@ -154,6 +123,22 @@ def _servo_run_scalar(
                 acc += bd[r, c] * u[c]
             x_new[r] = acc
         x[:] = x_new
+
+
+def _tip_free(volts: FloatArray, play: FloatArray, pars: FloatArray, out: FloatArray) -> None:
+    """Free extensions u = d·H(V) (µm) from the amplifier voltages and play operators."""
+    n_ops = play.shape[1]
+    for i in range(3):
+        out[i] = pars[7] * (pars[5] * volts[i] + pars[6] * play[i].sum() / n_ops)
+
+
+def _tip_scalar(
+    x: FloatArray, volts: FloatArray, play: FloatArray, pars: FloatArray, out: FloatArray
+) -> None:
+    """True tip extensions l = a u + b q (µm) of a state: no noise, no gauge curve."""
+    _tip_free(volts, play, pars, out)
+    for i in range(3):
+        out[i] = pars[8] * out[i] + pars[9] * x[i]
 
 
 def _pose_scalar(
@@ -184,23 +169,141 @@ def _pose_scalar(
     out[2] *= 1.0 - kappa * cross / (span * span)
 
 
-def _tip_scalar(
-    x: FloatArray, volts: FloatArray, play: FloatArray, pars: FloatArray, out: FloatArray
+# --- the controller's arithmetic (``sim.controller.Controller.update``) on arrays ---
+# cst rows: integral, last error, in-tolerance time, targets. cfg: kp (0-2), ki (3-5),
+# tolerance (6-8), settle (9), stroke lo (10), hi (11), gate (12), saturation (13), hold (14).
+# flags: on target x, y, γ (0-2), saturated PZT1-3 (3-5).
+
+
+def _ctrl_command(
+    gauge: FloatArray,
+    sensor: FloatArray,
+    closed: bool,
+    dt: float,
+    sp: FloatArray,
+    cst: FloatArray,
+    cfg: FloatArray,
+    jac: FloatArray,
+    err: FloatArray,
+    trial: FloatArray,
+    cmd: FloatArray,
 ) -> None:
-    """True tip extensions l = a u + b q (µm) of a state: no noise, no gauge curve."""
-    n_ops = play.shape[1]
+    """Pose error, trial integral and commanded pose (integration gated on arrival)."""
+    serr = np.zeros(3)
     for i in range(3):
-        u = pars[7] * (pars[5] * volts[i] + pars[6] * play[i].sum() / n_ops)
-        out[i] = pars[8] * u + pars[9] * x[i]
+        for j in range(3):
+            serr[i] += jac[i, j] * (cst[3, j] - gauge[j])
+    arrived = True
+    for i in range(3):
+        arrived = arrived and abs(serr[i]) <= cfg[12] * cfg[6 + i]
+    ki_dt = dt if arrived else 0.0
+    for i in range(3):
+        if closed:
+            err[i] = sp[i] - sensor[i]
+            cst[1, i] = err[i]
+            trial[i] = cst[0, i] + cfg[3 + i] * ki_dt * err[i]
+            cmd[i] = sp[i] + cfg[i] * err[i] + trial[i]
+        else:
+            err[i] = serr[i]
+            trial[i] = cst[0, i]
+            cmd[i] = sp[i] + trial[i]
 
 
-def _compile() -> tuple[Callable[..., None], Callable[..., None], Callable[..., None], bool]:
+def _ctrl_update(
+    gauge: FloatArray,
+    sensor: FloatArray,
+    closed: bool,
+    dt: float,
+    sp: FloatArray,
+    cst: FloatArray,
+    cfg: FloatArray,
+    jac: FloatArray,
+    jinv: FloatArray,
+    flags: FloatArray,
+) -> None:
+    """One controller update: targets into cst[3], flags; see the layout above."""
+    err, trial, cmd = np.zeros(3), np.zeros(3), np.zeros(3)
+    _ctrl_command(gauge, sensor, closed, dt, sp, cst, cfg, jac, err, trial, cmd)
+    any_sat = False
+    for i in range(3):
+        raw = jinv[i, 0] * cmd[0] + jinv[i, 1] * cmd[1] + jinv[i, 2] * cmd[2]
+        t = min(max(raw, cfg[10]), cfg[11])
+        cst[3, i] = t
+        sat = abs(t - raw) > cfg[13]
+        flags[3 + i] = 1.0 if sat else 0.0
+        any_sat = any_sat or sat
+    for i in range(3):
+        if closed and any_sat:  # back-calculation anti-windup
+            reach = jac[i, 0] * cst[3, 0] + jac[i, 1] * cst[3, 1] + jac[i, 2] * cst[3, 2]
+            cst[0, i] = reach - sp[i] - cfg[i] * err[i]
+        else:
+            cst[0, i] = trial[i]
+    for i in range(3):
+        settled = cst[2, i] >= cfg[9] - 1e-12
+        inside = abs(err[i]) <= cfg[6 + i] * (cfg[14] if settled else 1.0)
+        cst[2, i] = cst[2, i] + dt if inside else 0.0
+        flags[i] = 1.0 if inside and cst[2, i] >= cfg[9] - 1e-12 else 0.0
+
+
+def _loop_run_scalar(
+    n_ticks: int,
+    steps: int,
+    dt: float,
+    closed: bool,
+    ctrl: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray],
+    sensor: FloatArray,
+    strain_noise: FloatArray,
+    sensor_noise: FloatArray,
+    plant: tuple[FloatArray, ...],
+    geo: tuple[FloatArray, FloatArray, FloatArray, FloatArray, float, float],
+) -> None:
+    """n_ticks outer periods: controller update, then ``steps`` servo periods, then the
+    probes read the pose. ctrl = (sp, cst, cfg, jac, jinv, flags); plant = the arguments
+    of ``servo_run`` from servo_on on, targets and noise left out."""
+    sp, cst, cfg, jac, jinv, flags = ctrl
+    servo_on, vset, x, volts, integ, play, gauge, ad, bd, thresholds, pars = plant
+    skew, jg, hess, tinv, kappa, span = geo
+    pose = np.zeros(3)
+    targets = np.zeros(3)
+    for k in range(n_ticks):
+        _ctrl_update(gauge, sensor, closed, dt, sp, cst, cfg, jac, jinv, flags)
+        for i in range(3):
+            targets[i] = cst[3, i]
+        _servo_run_scalar(
+            steps, targets, servo_on, vset, strain_noise[k * steps : (k + 1) * steps],
+            x, volts, integ, play, gauge, ad, bd, thresholds, pars,
+        )  # fmt: skip
+        _pose_scalar(x[:3], skew, jg, hess, tinv, kappa, span, pose)
+        for i in range(3):
+            sensor[i] = pose[i] + sensor_noise[k, i]
+
+
+def _compile() -> bool:
+    """Replace the scalar functions by their numba versions, callees first, in place:
+    callers resolve these module globals when they are first compiled."""
     try:
         import numba
     except ImportError:  # pragma: no cover - numba is a declared dependency
-        return _servo_run_scalar, _pose_scalar, _tip_scalar, False
+        return False
     jit: Any = numba.njit(cache=True, nogil=True)
-    return jit(_servo_run_scalar), jit(_pose_scalar), jit(_tip_scalar), True
+    g = globals()
+    for name in _SCALAR:
+        g[name] = jit(g[name])
+    return True
 
 
-servo_run, pose_scalar, tip_scalar, COMPILED = _compile()
+_SCALAR = (
+    "_tip_free",
+    "_actuator_step",
+    "_servo_run_scalar",
+    "_tip_scalar",
+    "_pose_scalar",
+    "_ctrl_command",
+    "_ctrl_update",
+    "_loop_run_scalar",
+)
+COMPILED = _compile()
+servo_run: Callable[..., None] = globals()["_servo_run_scalar"]
+tip_scalar: Callable[..., None] = globals()["_tip_scalar"]
+pose_scalar: Callable[..., None] = globals()["_pose_scalar"]
+loop_run: Callable[..., None] = globals()["_loop_run_scalar"]

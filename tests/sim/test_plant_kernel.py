@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
 from sim import geometry
-from sim.plant import PlantParams, SimulatedStage, kernel
+from sim.plant import PlantParams, SimulatedStage, kernel, reference
 from sim.plant.mechanics import pose_from_lever
 
 
@@ -37,7 +37,7 @@ def test_compiled_kernel_matches_numpy_reference(targets, on, vset) -> None:  # 
     noise = 0.002 * np.random.default_rng(0).standard_normal((3000, 3))
     a, b = _state(stage), _state(stage)
     _run(kernel.servo_run, stage, a, targets, on, vset, noise)
-    _run(kernel.servo_run_reference, stage, b, targets, on, vset, noise)
+    _run(reference.servo_run_reference, stage, b, targets, on, vset, noise)
     for got, want in zip(a, b, strict=True):
         assert_allclose(got, want, rtol=1e-10, atol=1e-10)
     assert not np.allclose(a[0], 0.0)  # the run moved the mechanism
@@ -101,7 +101,7 @@ def test_rotation_coupling_vanishes_on_single_pzt_sweeps() -> None:
 def test_gauge_non_linearity_is_orthogonal_to_a_line_over_the_stroke() -> None:
     pars = _STAGE.pars
     ext = np.linspace(0.0, 10.0, 2001)[:, None] * np.ones(3)
-    dev = kernel.gauge_curve_um(ext, pars) - ext
+    dev = reference.gauge_curve_um(ext, pars) - ext
     slope_bias = (dev * ext).sum(axis=0) / (ext * ext).sum(axis=0)
     assert np.all(np.abs(slope_bias) < 1e-3)
     peak = np.abs(dev).max(axis=0) / 10.0
