@@ -115,7 +115,7 @@ async def _bridge(websocket: WebSocket, port: int) -> None:
         for task in pending:
             with contextlib.suppress(asyncio.CancelledError):
                 await task
-    with contextlib.suppress(RuntimeError):  # already closed by the browser
+    with contextlib.suppress(RuntimeError, WebSocketDisconnect):  # the browser left first
         await websocket.close()
 
 

@@ -15,7 +15,8 @@ const KEY_JOGS = {
 
 const ui = {
   stepUm: 0.1, stepUrad: 10, snap: null, connected: false, dirty: false,
-  runId: null, runTimer: null, history: [], hold: null, jogBusy: false, mode: "open",
+  runId: null, runTimer: null, history: [], hold: null, jogBusy: false, pressQueue: [],
+  mode: "open",
 };
 
 const $ = (id) => document.getElementById(id);
@@ -172,25 +173,33 @@ function shiftStep(key, steps, by) {
   setStep(key, steps[i]);
 }
 
-async function jogOnce(axis, dir) {
-  if (ui.jogBusy) return; // one jog in flight at a time: holding never floods the API
+// One jog in flight at a time, so holding never floods the API. A repeat that finds
+// one in flight is dropped; a fresh press is queued, so no key press is ever lost.
+async function jogOnce(axis, dir, press = false) {
+  if (ui.jogBusy) {
+    if (press && ui.pressQueue.length < 10) ui.pressQueue.push([axis, dir]);
+    return;
+  }
   ui.jogBusy = true;
   const step = dir * (axis === "gamma" ? ui.stepUrad : ui.stepUm);
   try {
     await api("POST", "/api/jog", { axis, step });
   } catch (err) {
     stopHold();
+    ui.pressQueue.length = 0;
     showError(err);
   } finally {
     ui.jogBusy = false;
   }
+  const next = ui.pressQueue.shift();
+  if (next) jogOnce(next[0], next[1], true);
 }
 
 function startHold(axis, dir, key = null) {
   stopHold();
   const hold = { axis, dir, key, timer: null };
   ui.hold = hold;
-  jogOnce(axis, dir);
+  jogOnce(axis, dir, true);
   const repeat = () => {
     if (ui.hold !== hold) return;
     jogOnce(axis, dir);
@@ -215,7 +224,7 @@ function wireJogPad() {
       startHold(axis, dir);
     });
     for (const t of ["pointerup", "pointercancel", "lostpointercapture"]) btn.addEventListener(t, stopHold);
-    btn.addEventListener("click", (e) => { if (e.detail === 0) jogOnce(axis, dir); }); // Enter/Space
+    btn.addEventListener("click", (e) => { if (e.detail === 0) jogOnce(axis, dir, true); }); // Enter/Space
   }
   pad.addEventListener("keydown", onPadKey);
   pad.addEventListener("keyup", (e) => { if (ui.hold && ui.hold.key === e.key) stopHold(); });
@@ -406,6 +415,14 @@ function wireRuns() {
   });
 }
 
+// The target form starts at the middle of the γ range, where the x-y region is widest.
+async function centreTarget() {
+  const ws = await command("GET", "/api/workspace");
+  if (!ws) return;
+  const [lo, hi] = ws.gamma_range_urad;
+  $("target").elements.gamma_urad.value = (0.5 * (lo + hi)).toFixed(1);
+}
+
 // --- start -------------------------------------------------------------------------
 
 function start() {
@@ -418,6 +435,7 @@ function start() {
   $("view3d").src = `/viser/${location.search}`; // the token, if any, travels along
   connect();
   loadRuns();
+  centreTarget();
   requestAnimationFrame(render);
 }
 

@@ -1,0 +1,47 @@
+"""A console page under test: its console errors, the live state, screenshots."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+SCREENSHOTS = Path(__file__).resolve().parents[2] / "artifacts" / "screenshots"
+
+
+class Console:
+    """A page of the console with the console messages and page errors it produced."""
+
+    def __init__(self, page: Any, url: str) -> None:
+        self.page, self.url = page, url
+        self.errors: list[str] = []
+        page.on("console", lambda m: self.errors.append(m.text) if m.type == "error" else None)
+        page.on("pageerror", lambda e: self.errors.append(str(e)))
+
+    def state(self) -> dict[str, Any]:
+        body: dict[str, Any] = httpx.get(f"{self.url}/api/state", timeout=5).json()
+        return body
+
+    def api(self, method: str, path: str, **json: Any) -> httpx.Response:
+        return httpx.request(method, f"{self.url}{path}", json=json or None, timeout=30)
+
+    def wait_for(
+        self, predicate: Callable[[dict[str, Any]], bool], timeout_s: float = 10
+    ) -> dict[str, Any]:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            s = self.state()
+            if predicate(s):
+                return s
+            if time.monotonic() > deadline:
+                raise AssertionError(f"state never satisfied the condition; last: {s}")
+            time.sleep(0.05)
+
+    def screenshot(self, name: str) -> Path:
+        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+        path = SCREENSHOTS / f"{name}.png"
+        self.page.screenshot(path=str(path), full_page=True)
+        return path

@@ -1,0 +1,78 @@
+"""Browser tests: Debian's Chromium through Playwright, the whole app on a real uvicorn.
+
+Chromium is never downloaded (no ``playwright install``): the tests drive
+``/usr/bin/chromium`` (``make browser`` installs it). Without it they skip, saying why,
+except under ``CI=true`` where a missing browser fails them. WebGL runs on SwiftShader.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from browser_console import Console
+from playwright.sync_api import expect
+
+from server.app import create_app
+from server.settings import Settings
+from server.testing import free_port, serve_in_thread
+
+CHROMIUM = Path("/usr/bin/chromium")
+VIEWPORT = {"width": 1280, "height": 800}
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+
+
+def _require_chromium() -> None:
+    if CHROMIUM.is_file() and os.access(CHROMIUM, os.X_OK):
+        return
+    why = f"{CHROMIUM} is missing: run `make browser` (apt-get install chromium)"
+    if os.environ.get("CI", "").lower() == "true":
+        pytest.fail(f"CI requires the browser tests: {why}")
+    pytest.skip(why)
+
+
+@pytest.fixture(scope="session")
+def browser() -> Iterator[Any]:
+    _require_chromium()
+    from playwright.sync_api import sync_playwright  # after the check: a clear skip first
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """The console on the simulated stage, wall clock, with the 3D view."""
+    _require_chromium()
+    settings = Settings(data_dir=tmp_path_factory.mktemp("web"), viser_port=free_port())
+    with serve_in_thread(create_app(settings)) as url:
+        yield url
+
+
+@pytest.fixture
+def console(browser: Any, live: str) -> Iterator[Console]:
+    """A fresh page on the console, the stage reset and moved inside its workspace."""
+    context = browser.new_context(viewport=VIEWPORT)
+    page = context.new_page()
+    c = Console(page, live)
+    c.api("POST", "/api/reset")
+    c.api("PUT", "/api/loop", mode="open")
+    r = c.api("POST", "/api/move", x_um=0.0, y_um=0.0, gamma_urad=-380.0, wait=True, timeout_s=10)
+    assert r.status_code == 200, r.text
+    page.goto(live + "/")
+    expect(page.get_by_role("status", name="Connection")).to_have_text("connected")
+    yield c
+    context.close()
