@@ -167,26 +167,8 @@ class Controller:
         """One outer-loop step: actuator targets and on-target flags for dt_s (s)."""
         cfg = self.config
         sp = self.setpoint
-        t = self._targets
-        # The inner servo's error seen at the end-effector, through J.
-        servo_err = _mat_vec(
-            self._j, (t[0] - strain_um[0], t[1] - strain_um[1], t[2] - strain_um[2])
-        )
         closed = self.mode == "closed" and sensor_pose is not None
-        if closed:
-            assert sensor_pose is not None
-            err = (sp[0] - sensor_pose[0], sp[1] - sensor_pose[1], sp[2] - sensor_pose[2])
-            self._last_error = err
-            # Integrate only once the actuators have (nearly) arrived: during the inner
-            # servo's transient the pose error is not the Jacobian's, and would wind up.
-            arrived = all(abs(servo_err[i]) <= _GATE * cfg.tolerance[i] for i in range(3))
-            ki_dt = dt_s if arrived else 0.0
-            trial = [self._integ[i] + cfg.ki_per_s[i] * ki_dt * err[i] for i in range(3)]
-            cmd = [sp[i] + cfg.kp[i] * err[i] + trial[i] for i in range(3)]
-        else:
-            err = servo_err
-            trial = self._integ
-            cmd = [sp[i] + trial[i] for i in range(3)]
+        err, trial, cmd = self._command(strain_um, sensor_pose if closed else None, dt_s)
         raw = _mat_vec(self._jinv, cmd)
         lo, hi = cfg.stroke.min_um, cfg.stroke.max_um
         targets = (min(max(raw[0], lo), hi), min(max(raw[1], lo), hi), min(max(raw[2], lo), hi))
@@ -201,10 +183,30 @@ class Controller:
             reach = _mat_vec(self._j, targets)
             self._integ = [reach[i] - sp[i] - cfg.kp[i] * err[i] for i in range(3)]
         else:
-            self._integ = list(trial)
+            self._integ = trial
         self._targets = targets
         flags = self._on_target(err, dt_s)
         return ControllerOutput(targets, all(flags), flags, saturated)
+
+    def _command(
+        self, strain_um: Sequence[float], sensor_pose: Pose | None, dt_s: float
+    ) -> tuple[Sequence[float], list[float], list[float]]:
+        """(error, trial integral, commanded pose). The error is the probes' in closed loop
+        (sensor_pose given), else the servo's mapped to the end-effector through J."""
+        cfg, sp, t = self.config, self.setpoint, self._targets
+        servo_err = _mat_vec(
+            self._j, (t[0] - strain_um[0], t[1] - strain_um[1], t[2] - strain_um[2])
+        )
+        if sensor_pose is None:
+            return servo_err, list(self._integ), [sp[i] + self._integ[i] for i in range(3)]
+        err = (sp[0] - sensor_pose[0], sp[1] - sensor_pose[1], sp[2] - sensor_pose[2])
+        self._last_error = err
+        # Integrate only once the actuators have (nearly) arrived: during the inner
+        # servo's transient the pose error is not the Jacobian's, and would wind up.
+        arrived = all(abs(servo_err[i]) <= _GATE * cfg.tolerance[i] for i in range(3))
+        ki_dt = dt_s if arrived else 0.0
+        trial = [self._integ[i] + cfg.ki_per_s[i] * ki_dt * err[i] for i in range(3)]
+        return err, trial, [sp[i] + cfg.kp[i] * err[i] + trial[i] for i in range(3)]
 
     def _on_target(self, err: Sequence[float], dt_s: float) -> Flags:
         """Per-DOF |error| within tolerance for settle_s: the pose error from the probes in

@@ -120,3 +120,40 @@ def test_compiled_outputs_match_the_numpy_output_map() -> None:
     )
     tip = stage.mechanism.tip_from_free * u + stage.mechanism.tip_from_lever * stage.x[:3]
     assert_allclose(r.true_l_um, tip, rtol=1e-12)
+
+
+@pytest.mark.parametrize("slope", [0.76, 1.0])  # play operators stuck (reversal) or all moving
+def test_inner_servo_loop_is_stable_with_margin(slope: float) -> None:
+    """Small-signal closed loop of servo, amplifier and mechanics (one period of delay):
+    every pole inside the unit circle, with room, at either hysteresis slope."""
+    st_ = _STAGE
+    pr, k = st_.pars, kernel.P
+    kp, ki_ts = pr[k["kp_v_per_um"]], pr[k["ki_ts_v_per_um"]]
+    du_dv = pr[k["free_um_per_v"]] * slope
+    a, b = pr[k["tip_from_free"]], pr[k["tip_from_lever"]]
+    ad, bd = st_.mechanism.ad, st_.mechanism.bd
+    eye, zero = np.eye(3), np.zeros((3, 3))
+    sel = np.hstack([eye, zero])  # q from x = (q, q̇)
+    # state z = (x, integral, V); gauge g = a·du/dV·V + b·q
+    g_x, g_v = b * sel, a * du_dv * eye
+    v_x, v_i, v_v = -(ki_ts + kp) * g_x, eye, -(ki_ts + kp) * g_v
+    big = np.block(
+        [
+            [ad + bd @ (du_dv * v_x), bd @ (du_dv * v_i), bd @ (du_dv * v_v)],
+            [-ki_ts * g_x, eye, -ki_ts * g_v],
+            [v_x, v_i, v_v],
+        ]
+    )
+    radius = np.max(np.abs(np.linalg.eigvals(big)))
+    assert radius < 0.999
+    assert radius > 0.98  # the lightly damped modes sit at exp(−ζωT) ≈ 0.984: not a typo
+
+
+def test_servo_removes_the_hysteresis() -> None:
+    """Targets up and down the stroke with the servo on: the tip follows the gauge curve,
+    single-valued, so the loop of voltage mode (~12 %) closes to noise."""
+    s = SimulatedStage(PlantParams(strain_noise_um=0.0), seed=0)
+    levels = np.concatenate([np.linspace(0, 10, 11), np.linspace(10, 0, 11)])
+    tips = [s.advance([v, v, v], 0.05).true_l_um[0] for v in levels]
+    up, down = np.array(tips[:11]), np.array(tips[11:])[::-1]
+    assert np.max(np.abs(down - up)) < 0.001 * 10.0
