@@ -25,6 +25,8 @@ from typing import Any, Protocol
 import numpy as np
 import viser
 
+from server.loop import ControlLoop
+from server.settings import Settings
 from server.snapshot import StateSnapshot
 from sim import drawing, workspace
 from sim.types import FloatArray, Pose
@@ -59,26 +61,6 @@ class ClickOutcome:
 
     pose: Pose | None
     refused: str | None  # None when the move was accepted
-
-
-def diverging_rgb(value: float, scale: float) -> tuple[int, int, int]:
-    """Blue (−scale) through light grey (0) to red (+scale), for signed hinge rotations."""
-    t = max(-1.0, min(1.0, value / scale)) if scale > 0 else 0.0
-    grey = np.array([215.0, 215.0, 215.0])
-    end = np.array([215.0, 40.0, 40.0]) if t >= 0 else np.array([40.0, 90.0, 220.0])
-    c = grey + abs(t) * (end - grey)
-    return int(c[0]), int(c[1]), int(c[2])
-
-
-def extension_rgb(l_um: float, stroke_um: tuple[float, float]) -> tuple[int, int, int]:
-    """PZT stack colour by extension across its stroke: dark blue, through amber, to red."""
-    lo, hi = stroke_um
-    t = max(0.0, min(1.0, (l_um - lo) / (hi - lo)))
-    stops = np.array([[40.0, 60.0, 160.0], [240.0, 180.0, 40.0], [220.0, 30.0, 30.0]])
-    seg = min(int(t * 2), 1)
-    u = t * 2 - seg
-    c = stops[seg] + u * (stops[seg + 1] - stops[seg])
-    return int(c[0]), int(c[1]), int(c[2])
 
 
 def refusal_text(result: Any) -> str | None:
@@ -185,29 +167,14 @@ class StageScene:
 
     def _build_static(self, server: viser.ViserServer) -> None:
         sc = server.scene
-        sc.add_cylinder(
-            "/base",
-            radius=48.0,
-            height=1.0,
-            color=(120, 126, 134),
-            position=(0.0, 0.0, -0.6),
-        )
+        sc.add_cylinder("/base", 48.0, 1.0, (120, 126, 134), position=(0.0, 0.0, -0.6))
         sc.add_grid(
-            "/grid",
-            width=100.0,
-            height=100.0,
-            cell_size=5.0,
-            section_size=25.0,
-            position=(0.0, 0.0, 0.01),
+            "/grid", 100.0, 100.0, cell_size=5.0, section_size=25.0, position=(0.0, 0.0, 0.01)
         )
         rest = drawing.draw(Pose(0.0, 0.0, 0.0), 1.0)
         for i in range(3):
-            sc.add_icosphere(
-                f"/stage/pzt_base{i + 1}",
-                radius=1.0,
-                color=(70, 70, 70),
-                position=(*rest.pzt_base_mm[i], Z_LINKS_MM),
-            )
+            base = (*rest.pzt_base_mm[i], Z_LINKS_MM)
+            sc.add_icosphere(f"/stage/pzt_base{i + 1}", 1.0, (70, 70, 70), position=base)
 
     def _build_moving(self, server: viser.ViserServer) -> None:
         sc, h = server.scene, self.handles
@@ -371,11 +338,11 @@ class StageScene:
             box.position = (*(d.pzt_base_mm[i] + 0.5 * vec), Z_LINKS_MM)
             box.wxyz = _yaw_wxyz(math.atan2(vec[1], vec[0]))
             box.dimensions = (length, drawing.PZT_WIDTH_MM, drawing.PZT_WIDTH_MM)
-            box.color = extension_rgb(snap.strain_um[i], self._stroke)
+            box.color = drawing.extension_rgb(snap.strain_um[i], self._stroke)
             for j, pts in enumerate((d.a_mm, d.b_mm, d.c_mm)):
                 hinge = h[f"hinge{i}{j}"]
                 hinge.position = (*pts[i], Z_LINKS_MM)
-                hinge.color = diverging_rgb(d.hinge_true_urad[i, j], HINGE_SCALE_URAD)
+                hinge.color = drawing.diverging_rgb(d.hinge_true_urad[i, j], HINGE_SCALE_URAD)
         h["platform"].position = (*d.centre_mm, Z_PLATFORM_MM)
         h["platform"].wxyz = _yaw_wxyz(d.gamma_rad)
 
@@ -412,7 +379,7 @@ class StageScene:
         )
 
 
-def start_scene(loop: Any, settings: Any) -> StageScene:
+def start_scene(loop: ControlLoop, settings: Settings) -> StageScene:
     """The scene of the app's loop (``server.loop.ControlLoop``), started on loopback.
 
     The workspace outline uses the loop's kinematics and the stage's stroke, exactly as

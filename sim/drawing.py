@@ -208,3 +208,23 @@ def click_to_pose(point_mm: tuple[float, float], k: float, gamma_urad: float) ->
     if not (math.isfinite(x_mm) and math.isfinite(y_mm) and math.isfinite(gamma_urad)):
         raise ValueError("point and gamma must be finite")
     return Pose(x_mm * _UM_PER_MM / k, y_mm * _UM_PER_MM / k, float(gamma_urad))
+
+
+def diverging_rgb(value: float, scale: float) -> tuple[int, int, int]:
+    """Blue (−scale) through light grey (0) to red (+scale), for signed hinge rotations."""
+    t = max(-1.0, min(1.0, value / scale)) if scale > 0 else 0.0
+    grey = np.array([215.0, 215.0, 215.0])
+    end = np.array([215.0, 40.0, 40.0]) if t >= 0 else np.array([40.0, 90.0, 220.0])
+    c = grey + abs(t) * (end - grey)
+    return int(c[0]), int(c[1]), int(c[2])
+
+
+def extension_rgb(l_um: float, stroke_um: tuple[float, float]) -> tuple[int, int, int]:
+    """PZT stack colour by extension across its stroke: dark blue, through amber, to red."""
+    lo, hi = stroke_um
+    t = max(0.0, min(1.0, (l_um - lo) / (hi - lo)))
+    stops = np.array([[40.0, 60.0, 160.0], [240.0, 180.0, 40.0], [220.0, 30.0, 30.0]])
+    seg = min(int(t * 2), 1)
+    u = t * 2 - seg
+    c = stops[seg] + u * (stops[seg + 1] - stops[seg])
+    return int(c[0]), int(c[1]), int(c[2])

@@ -388,7 +388,8 @@ async function loadRuns() {
   body.replaceChildren(...runs.map((r) => {
     const tr = document.createElement("tr");
     const when = new Date(r.created_s * 1000).toLocaleString();
-    for (const v of [r.id, r.status, `${r.points_done}/${r.n}`, r.loop, r.seed, when]) {
+    const total = r.n * (r.loop === "both" ? 2 : 1); // n points per loop mode
+    for (const v of [r.id, r.status, `${r.points_done}/${total}`, r.loop, r.seed, when]) {
       const td = document.createElement("td"); td.textContent = v; tr.append(td);
     }
     const td = document.createElement("td");

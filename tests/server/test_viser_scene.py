@@ -15,7 +15,7 @@ from numpy.testing import assert_allclose
 
 from server.app import create_app
 from server.loop import ControlLoop
-from server.scene import StageScene, diverging_rgb, extension_rgb, refusal_text
+from server.scene import StageScene, refusal_text
 from server.settings import Settings
 from server.testing import free_port
 from sim import drawing
@@ -129,16 +129,6 @@ def test_outline_is_the_workspace_section(client: TestClient, scene: StageScene)
     pts = scene.handles["outline"].points
     assert pts.shape == (len(poly), 2, 3)
     assert_allclose(pts[:, 0, :2], poly * scene.drawn_factor / 1e3, rtol=1e-5, atol=1e-6)
-
-
-def test_colours() -> None:
-    assert extension_rgb(0.0, (0.0, 10.0)) == (40, 60, 160)
-    assert extension_rgb(10.0, (0.0, 10.0)) == (220, 30, 30)
-    assert extension_rgb(99.0, (0.0, 10.0)) == extension_rgb(10.0, (0.0, 10.0))
-    assert diverging_rgb(0.0, 1500.0) == (215, 215, 215)
-    hot, cold = diverging_rgb(1500.0, 1500.0), diverging_rgb(-1500.0, 1500.0)
-    assert hot[0] > hot[2]
-    assert cold[2] > cold[0]
 
 
 def test_refusal_text_reads_the_loop_check(loop: ControlLoop) -> None:

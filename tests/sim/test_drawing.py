@@ -169,3 +169,13 @@ def test_click_round_trip(x: float, y: float, gamma: float, k: float, cam: tuple
     assert hit is not None
     back = drawing.click_to_pose(hit, k, gamma)
     assert_allclose(back, pose, atol=1e-9 * max(1.0, k))
+
+
+def test_colours() -> None:
+    assert drawing.extension_rgb(0.0, (0.0, 10.0)) == (40, 60, 160)
+    assert drawing.extension_rgb(10.0, (0.0, 10.0)) == (220, 30, 30)
+    assert drawing.extension_rgb(99.0, (0.0, 10.0)) == drawing.extension_rgb(10.0, (0.0, 10.0))
+    assert drawing.diverging_rgb(0.0, 1500.0) == (215, 215, 215)
+    hot, cold = drawing.diverging_rgb(1500.0, 1500.0), drawing.diverging_rgb(-1500.0, 1500.0)
+    assert hot[0] > hot[2]
+    assert cold[2] > cold[0]
