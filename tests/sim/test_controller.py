@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
 from sim import paper
@@ -115,3 +117,36 @@ def test_invalid_inputs() -> None:
         Controller().set_mode("half")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="rate_hz"):
         ControllerConfig(rate_hz=0.0)
+
+
+@given(l1=st.floats(0.0, 10.0), l2=st.floats(0.0, 10.0), l3=st.floats(0.0, 10.0))
+@settings(max_examples=50, deadline=None)
+def test_reachable_setpoints_round_trip_through_the_feed_forward(
+    l1: float, l2: float, l3: float
+) -> None:
+    ctrl = Controller()
+    pose = Pose(*(paper.JACOBIAN_EXPERIMENTAL @ [l1, l2, l3]))
+    assert ctrl.check(pose).reachable
+    ctrl.set_setpoint(pose)
+    out = ctrl.update((l1, l2, l3), None, 0.001)
+    assert_allclose(out.targets_um, [l1, l2, l3], atol=1e-9)
+    assert not any(out.saturated)
+
+
+@given(
+    x=st.floats(-30.0, 30.0), y=st.floats(-30.0, 30.0), g=st.floats(-900.0, 100.0),
+    offset=st.floats(-50.0, 50.0),
+)  # fmt: skip
+@settings(max_examples=50, deadline=None)
+def test_targets_never_leave_the_stroke(x: float, y: float, g: float, offset: float) -> None:
+    """Whatever the setpoint (when accepted) and whatever the probes say."""
+    ctrl = Controller()
+    ctrl.set_mode("closed")
+    try:
+        ctrl.set_setpoint(Pose(x, y, g))
+    except UnreachableError:
+        assert not ctrl.check(Pose(x, y, g)).reachable
+        return
+    for _ in range(50):
+        out = ctrl.update((5.0, 5.0, 5.0), Pose(x, y, g + offset), 0.001)
+        assert all(0.0 <= t <= 10.0 for t in out.targets_um)
