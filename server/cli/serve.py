@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import socket
 import sys
 from pathlib import Path
 from typing import Any
@@ -52,6 +53,8 @@ def main(args: argparse.Namespace) -> int:
     print(f"microstage console on the {settings.stage} stage: open {url}", flush=True)
     print(f"  API docs {url.split('?')[0]}docs   data in {settings.data_dir.resolve()}", flush=True)
     if not settings.loopback:
+        remote = url.replace("127.0.0.1", socket.gethostname(), 1)
+        print(f"  from other machines: {remote}", flush=True)
         print("  bound beyond loopback: every request must carry the token", flush=True)
     uvicorn.run(app, host=settings.host, port=settings.port, workers=1, log_level="info")
     return 0
