@@ -17,13 +17,12 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 
 from server.events import EventBus
-from server.loop_state import Gate
+from server.loop_state import Command, Gate, Halt, Move, Reset, SetMode
 from server.snapshot import ClockName, LatencyRing, LoopStats, StateSnapshot
 from server.stages import FaultError, NotConnectedError, Readings, SettleTimeoutError, Stage
 from sim.controller import Controller, ControllerOutput, LoopMode
@@ -35,30 +34,6 @@ log = logging.getLogger(__name__)
 
 Axis = Literal["x", "y", "gamma"]
 _STATS_EVERY = 100  # ticks between percentile updates: np.percentile is not free
-
-
-@dataclass(frozen=True)
-class _Move:
-    pose: Pose
-    move_id: int
-
-
-@dataclass(frozen=True)
-class _SetMode:
-    mode: LoopMode
-
-
-@dataclass(frozen=True)
-class _Halt:
-    pass
-
-
-@dataclass(frozen=True)
-class _Reset:
-    pose: Pose  # the new setpoint: where the stage stood when the reset was asked
-
-
-_Command = _Move | _SetMode | _Halt | _Reset
 
 
 class ControlLoop:
@@ -84,7 +59,7 @@ class ControlLoop:
         self._ctl = controller
         self.kinematics = kinematics
         self._period_s = 1.0 / rate_hz
-        self._queue: queue.SimpleQueue[_Command] = queue.SimpleQueue()
+        self._queue: queue.SimpleQueue[Command] = queue.SimpleQueue()
         self._step_lock = threading.Lock()
         self._tick_cond = threading.Condition()
         self._gate = Gate(controller.setpoint)
@@ -203,15 +178,15 @@ class ControlLoop:
                 return
             self._apply(cmd)
 
-    def _apply(self, cmd: _Command) -> None:
-        if isinstance(cmd, _Halt):
+    def _apply(self, cmd: Command) -> None:
+        if isinstance(cmd, Halt):
             self._halted = True
             self._out = None
             self._readings = self.stage.halt()
             self._hold_um = self._clip(self._readings.strain_um)
-        elif isinstance(cmd, _Reset):
+        elif isinstance(cmd, Reset):
             self._reset(cmd.pose)
-        elif isinstance(cmd, _SetMode):
+        elif isinstance(cmd, SetMode):
             self._ctl.set_mode(cmd.mode)
         elif not (self._halted or self._fault):  # a move queued just before a halt is dropped
             self._ctl.set_setpoint(cmd.pose)
@@ -309,7 +284,7 @@ class ControlLoop:
         """
         with self._gate.lock:
             move_id = self._gate.admit(pose, self.check(pose), source)
-            self._queue.put(_Move(pose, move_id))
+            self._queue.put(Move(pose, move_id))
         self.bus.publish("move", source, move_id=move_id, **pose._asdict())
         return move_id
 
@@ -321,7 +296,7 @@ class ControlLoop:
             base = self._gate.commanded
             pose = base._replace(**{_AXIS_FIELD[axis]: getattr(base, _AXIS_FIELD[axis]) + step})
             move_id = self._gate.admit(pose, self.check(pose), source)
-            self._queue.put(_Move(pose, move_id))
+            self._queue.put(Move(pose, move_id))
         self.bus.publish("jog", source, move_id=move_id, axis=axis, step=step, **pose._asdict())
         return pose, move_id
 
@@ -329,14 +304,14 @@ class ControlLoop:
         """Switch the end-effector loop (bumpless, in the controller), at any time."""
         if mode not in ("open", "closed"):
             raise ValueError(f"unknown loop mode {mode!r}")
-        self._queue.put(_SetMode(mode))
+        self._queue.put(SetMode(mode))
         self.bus.publish("loop", source, mode=mode)
 
     def halt(self, source: str) -> None:
         """Stop where the stage is. Always accepted; motion is refused until ``reset``."""
         with self._gate.lock:
             self._gate.halted = True
-            self._queue.put(_Halt())
+            self._queue.put(Halt())
         self.bus.publish("halt", source)
 
     def reset(self, source: str) -> None:
@@ -344,7 +319,7 @@ class ControlLoop:
         here = self.hold_pose(self._snapshot.strain_um)
         with self._gate.lock:
             self._gate.clear(here)
-            self._queue.put(_Reset(here))
+            self._queue.put(Reset(here))
         self.bus.publish("reset", source)
 
     def reserve(self, owner: str) -> None:

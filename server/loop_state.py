@@ -1,4 +1,4 @@
-"""The request-side gate of the control loop: what a caller may ask for, decided at once.
+"""The request side of the control loop: the gate deciding at once, and the queued commands.
 
 Callers (REST handlers, the 3D view, runs) must learn synchronously whether a move is
 refused, before the loop thread sees it. The gate keeps the commanded setpoint (so jogs
@@ -9,8 +9,10 @@ methods are called with ``lock`` held.
 from __future__ import annotations
 
 import threading
+from dataclasses import dataclass
 
 from server.stages import FaultError, LimitError, NotConnectedError
+from sim.controller import LoopMode
 from sim.types import Pose
 from sim.workspace import Reachability
 
@@ -62,3 +64,32 @@ class Gate:
         if self.fault is not None or self.halted:
             raise FaultError("the stage is halted or faulted; POST /api/reset first")
         self.owner = owner
+
+
+# Commands queued for the loop thread, applied at the start of its next tick.
+
+
+@dataclass(frozen=True)
+class Move:
+    """An admitted move: the loop applies it unless halted or faulted meanwhile."""
+
+    pose: Pose
+    move_id: int
+
+
+@dataclass(frozen=True)
+class SetMode:
+    mode: LoopMode
+
+
+@dataclass(frozen=True)
+class Halt:
+    """Stop where the stage is."""
+
+
+@dataclass(frozen=True)
+class Reset:
+    pose: Pose  # the new setpoint: where the stage stood when the reset was asked
+
+
+Command = Move | SetMode | Halt | Reset
