@@ -114,10 +114,11 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     loop.start()
     stream = asyncio.create_task(broadcaster.run(), name="ws-broadcast")
     bus.publish("server_start", "server", stage=settings.stage, loop_hz=settings.loop_hz)
-    # --- 3D view: server/scene.py ---
-    app.state.scene = start_scene(loop, settings) if settings.view3d else None
-    # --- end 3D view ---
+    app.state.scene = None  # until the 3D view starts: a failed start still shuts down below
     try:
+        # --- 3D view: server/scene.py ---
+        app.state.scene = start_scene(loop, settings) if settings.view3d else None
+        # --- end 3D view ---
         yield
     finally:
         # --- 3D view: server/scene.py (stop) ---

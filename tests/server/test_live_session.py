@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import sys
+import threading
 import time
 from pathlib import Path
 from types import ModuleType
@@ -12,6 +13,13 @@ from types import ModuleType
 import httpx
 import pytest
 from websockets.sync.client import connect
+
+from server.app import create_app
+from server.settings import Settings
+from server.stages import NotConnectedError
+from server.store import Store
+from server.testing import serve_in_thread
+from sim.types import Actuators
 
 EXAMPLE = Path(__file__).parents[2] / "examples" / "move_and_wait.py"
 
@@ -63,3 +71,19 @@ def test_websocket_stream_on_the_wall_clock(live_url: str) -> None:
     assert "move" in kinds
     assert 20 <= states <= 40  # 30 Hz
     assert t_last - t_first == pytest.approx(1.0, abs=0.3)  # simulated time keeps wall time
+
+
+@pytest.mark.slow
+def test_shutdown_halts_joins_and_closes(tmp_path: Path) -> None:
+    app = create_app(Settings(data_dir=tmp_path, view3d=False, realtime=False))
+    with serve_in_thread(app) as url:
+        httpx.post(f"{url}/api/move", json={"x_um": 1.0, "y_um": 0.0, "gamma_urad": -300.0})
+        assert app.state.loop.running
+    assert not app.state.loop.running
+    assert not any(t.name in ("control-loop", "event-writer") for t in threading.enumerate())
+    with pytest.raises(RuntimeError, match="closed"):
+        app.state.store.events()
+    with pytest.raises(NotConnectedError):  # the stage was closed after its last halt
+        app.state.loop.stage.exchange(Actuators(0.0, 0.0, 0.0), 0.001)
+    kinds = [e["kind"] for e in Store(tmp_path).events()]
+    assert kinds[:2] == ["server_stop", "move"]
