@@ -22,7 +22,7 @@ One servo period, in order (sample, compute, actuate: a one-period delay as on t
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Literal
 
 import numpy as np
 
@@ -49,46 +49,6 @@ PARS = (
 P = {name: i for i, name in enumerate(PARS)}
 
 
-def _actuator_step(
-    i: int,
-    target_um: float,
-    on: bool,
-    voltage_set_v: float,
-    noise_um: float,
-    x: FloatArray,
-    volts: FloatArray,
-    integ: FloatArray,
-    play: FloatArray,
-    gauge: FloatArray,
-    u: FloatArray,
-    thresholds_v: FloatArray,
-    pars: FloatArray,
-) -> None:
-    """Steps 1–4 for actuator i: gauge sample, PI servo, amplifier, hysteresis → u[i]."""
-    kp, ki_ts, vmin, vmax, slew = pars[0], pars[1], pars[2], pars[3], pars[4]
-    tip = pars[8] * u[i] + pars[9] * x[i]
-    s = (tip - pars[13]) / pars[14]
-    gauge[i] = tip + pars[10 + i] * pars[14] * (s * s - 0.75 * s) + noise_um
-    if on:
-        err = target_um - gauge[i]
-        trial = integ[i] + ki_ts * err
-        vc = trial + kp * err
-        if not ((vc > vmax and err > 0.0) or (vc < vmin and err < 0.0)):
-            integ[i] = trial
-        vc = min(max(integ[i] + kp * err, vmin), vmax)
-    else:
-        vc = min(max(voltage_set_v, vmin), vmax)
-    v = min(max(volts[i] + min(max(vc - volts[i], -slew), slew), vmin), vmax)
-    volts[i] = v
-    n_ops = thresholds_v.shape[0]
-    acc = 0.0
-    for j in range(n_ops):
-        z = max(v - thresholds_v[j], min(v + thresholds_v[j], play[i, j]))
-        play[i, j] = z
-        acc += z
-    u[i] = pars[7] * (pars[5] * v + pars[6] * acc / n_ops)
-
-
 def _servo_run_scalar(
     n_steps: int,
     targets_um: FloatArray,
@@ -105,17 +65,41 @@ def _servo_run_scalar(
     thresholds_v: FloatArray,
     pars: FloatArray,
 ) -> None:
-    """Advance the plant n_steps servo periods in place (scalar loops for numba)."""
+    """Advance the plant n_steps servo periods in place (scalar loops for numba).
+
+    One function on purpose (longer than the house's 40 lines): split into per-actuator
+    helpers, numba ran it at half the speed.
+    """
+    kp, ki_ts, vmin, vmax, slew = pars[0], pars[1], pars[2], pars[3], pars[4]
+    w_lin, w_play, d, a, b = pars[5], pars[6], pars[7], pars[8], pars[9]
+    l0, span = pars[13], pars[14]
+    n_ops = thresholds_v.shape[0]
     u = np.empty(3)
     x_new = np.empty(6)
     _tip_free(volts, play, pars, u)
     for k in range(n_steps):
         for i in range(3):
-            _actuator_step(
-                i, targets_um[i], servo_on[i] > 0.5, voltage_set_v[i], noise_um[k, i],
-                x, volts, integ, play, gauge, u, thresholds_v, pars,
-            )  # fmt: skip
-        for r in range(6):  # step 5: exact ZOH of the mechanism
+            tip = a * u[i] + b * x[i]  # 1. gauge sample
+            s = (tip - l0) / span
+            gauge[i] = tip + pars[10 + i] * span * (s * s - 0.75 * s) + noise_um[k, i]
+            if servo_on[i] > 0.5:  # 2. PI servo, conditional integration
+                err = targets_um[i] - gauge[i]
+                trial = integ[i] + ki_ts * err
+                vc = trial + kp * err
+                if not ((vc > vmax and err > 0.0) or (vc < vmin and err < 0.0)):
+                    integ[i] = trial
+                vc = min(max(integ[i] + kp * err, vmin), vmax)
+            else:
+                vc = min(max(voltage_set_v[i], vmin), vmax)
+            v = min(max(volts[i] + min(max(vc - volts[i], -slew), slew), vmin), vmax)  # 3.
+            volts[i] = v
+            acc = 0.0
+            for j in range(n_ops):  # 4. play operators
+                z = max(v - thresholds_v[j], min(v + thresholds_v[j], play[i, j]))
+                play[i, j] = z
+                acc += z
+            u[i] = d * (w_lin * v + w_play * acc / n_ops)
+        for r in range(6):  # 5. exact ZOH of the mechanism
             acc = 0.0
             for c in range(6):
                 acc += ad[r, c] * x[c]
@@ -285,16 +269,17 @@ def _compile() -> bool:
         import numba
     except ImportError:  # pragma: no cover - numba is a declared dependency
         return False
-    jit: Any = numba.njit(cache=True, nogil=True)
     g = globals()
     for name in _SCALAR:
-        g[name] = jit(g[name])
+        # Helpers are inlined into their callers at numba's IR level: as separate
+        # functions, every call would marshal a dozen array structs (3x slower).
+        inline: Literal["never", "always"] = "never" if name in _ENTRY_POINTS else "always"
+        g[name] = numba.njit(cache=True, nogil=True, inline=inline)(g[name])
     return True
 
 
 _SCALAR = (
     "_tip_free",
-    "_actuator_step",
     "_servo_run_scalar",
     "_tip_scalar",
     "_pose_scalar",
@@ -302,6 +287,8 @@ _SCALAR = (
     "_ctrl_update",
     "_loop_run_scalar",
 )
+# Called from Python: compiled as functions of their own (and inlined nowhere).
+_ENTRY_POINTS = ("_servo_run_scalar", "_tip_scalar", "_pose_scalar", "_loop_run_scalar")
 COMPILED = _compile()
 servo_run: Callable[..., None] = globals()["_servo_run_scalar"]
 tip_scalar: Callable[..., None] = globals()["_tip_scalar"]
