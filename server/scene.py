@@ -15,6 +15,8 @@ attributes or call the loop.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import math
 import threading
@@ -128,12 +130,15 @@ class StageScene:
         return int(self._server.get_port())
 
     def start(self) -> None:
-        self._server = viser.ViserServer(host=self._host, port=self._port_asked, verbose=False)
+        # viser prints its own loopback URL whatever ``verbose`` says; browsers must use
+        # the token-checked /viser/ proxy instead, so keep that address off the console.
+        with contextlib.redirect_stdout(io.StringIO()):
+            self._server = viser.ViserServer(host=self._host, port=self._port_asked, verbose=False)
         self._build(self._server)
         self.render()
         self._thread = threading.Thread(target=self._run, name="viser-scene", daemon=True)
         self._thread.start()
-        log.info("3D scene on http://%s:%d (proxied at /viser/)", self._host, self.port)
+        log.info("3D scene: viser on %s:%d, served to browsers at /viser/", self._host, self.port)
 
     def stop(self) -> None:
         self._stop.set()

@@ -43,5 +43,12 @@ class Console:
     def screenshot(self, name: str) -> Path:
         SCREENSHOTS.mkdir(parents=True, exist_ok=True)
         path = SCREENSHOTS / f"{name}.png"
-        self.page.screenshot(path=str(path), full_page=True)
+        # Grow the viewport to the whole page rather than a full-page capture, which
+        # would stitch the sticky header into the middle of the picture.
+        size = self.page.viewport_size
+        height = self.page.evaluate("document.documentElement.scrollHeight")
+        self.page.set_viewport_size({"width": size["width"], "height": max(height, size["height"])})
+        time.sleep(0.5)  # the 3D view re-renders at its new size
+        self.page.screenshot(path=str(path))
+        self.page.set_viewport_size(size)
         return path
