@@ -271,8 +271,9 @@ def _compile() -> bool:
         return False
     g = globals()
     for name in _SCALAR:
-        # Helpers are inlined into their callers at numba's IR level: as separate
-        # functions, every call would marshal a dozen array structs (3x slower).
+        # Helpers are inlined into their callers at numba's IR level: a call between
+        # compiled functions marshals every array argument (a split servo step ran at
+        # half speed).
         inline: Literal["never", "always"] = "never" if name in _ENTRY_POINTS else "always"
         g[name] = numba.njit(cache=True, nogil=True, inline=inline)(g[name])
     return True
