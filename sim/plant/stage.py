@@ -104,6 +104,21 @@ class SimulatedStage:
         self._rng_strain = np.random.Generator(np.random.PCG64(strain_seq))
         self._rng_sensor = np.random.Generator(np.random.PCG64(sensor_seq))
         self.reset()
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Call each compiled kernel once on scratch state, so that loading (or compiling)
+        them happens here and not in the first tick of a real-time loop."""
+        x, volts, integ, play, gauge = (
+            a.copy() for a in (self.x, self.volts, self.integ, self.play, self.gauge)
+        )
+        zeros = np.zeros(3)
+        kernel.servo_run(
+            1, zeros, self.servo, zeros, np.zeros((1, 3)), x, volts, integ, play, gauge,
+            self._ad, self._bd, self.thresholds_v, self.pars,
+        )  # fmt: skip
+        self.true_pose_array()
+        self.true_tip_um()
 
     # ----- state -----
     def reset(self) -> None:
