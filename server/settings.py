@@ -7,6 +7,7 @@ not in the middle of a move.
 from __future__ import annotations
 
 import ipaddress
+from collections.abc import Mapping
 from importlib import metadata
 from pathlib import Path
 from typing import Literal
@@ -50,6 +51,15 @@ class Settings(BaseSettings):
 
     def token_value(self) -> str | None:
         return None if self.token is None else self.token.get_secret_value()
+
+
+ENV_PREFIX = "MICROSTAGE_"
+
+
+def unknown_environment(environ: Mapping[str, str]) -> list[str]:
+    """``MICROSTAGE_*`` variables that name no setting: typos, reported rather than ignored."""
+    known = {ENV_PREFIX + name.upper() for name in Settings.model_fields}
+    return sorted(k for k in environ if k.upper().startswith(ENV_PREFIX) and k.upper() not in known)
 
 
 def is_loopback(host: str) -> bool:

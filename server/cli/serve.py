@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import socket
 import sys
 from pathlib import Path
@@ -12,7 +13,7 @@ import uvicorn
 from pydantic import ValidationError
 
 from server.security import ensure_token, url_with_token
-from server.settings import Settings
+from server.settings import Settings, unknown_environment
 
 NAME = "serve"
 HELP = "serve the console (REST API, websocket, page) on the simulated stage"
@@ -41,6 +42,10 @@ def settings_from(args: argparse.Namespace) -> Settings:
 
 
 def main(args: argparse.Namespace) -> int:
+    typos = unknown_environment(os.environ)
+    if typos:
+        print(f"microstage serve: unknown setting(s) in the environment: {typos}", file=sys.stderr)
+        return 2
     try:
         settings = settings_from(args)
     except (ValidationError, ValueError) as exc:
