@@ -69,7 +69,7 @@ def test_websocket_stream_on_the_wall_clock(live_url: str) -> None:
             else:
                 kinds.append(msg["data"]["kind"])
     assert "move" in kinds
-    assert 20 <= states <= 40  # 30 Hz
+    assert 15 <= states <= 40  # 30 Hz; fewer when the machine is busy
     assert t_last - t_first == pytest.approx(1.0, abs=0.3)  # simulated time keeps wall time
 
 

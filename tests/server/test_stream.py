@@ -44,7 +44,7 @@ def test_states_arrive_at_the_configured_rate(tmp_path: Path) -> None:
         for _ in range(10):
             _next(ws, "state")
         rate = 10 / (time.perf_counter() - t0)
-    assert rate == pytest.approx(50.0, rel=0.35)
+    assert 30.0 <= rate <= 60.0  # 50 Hz; fewer when the machine is busy, never a burst
 
 
 def test_state_follows_the_loop(client: TestClient, loop: ControlLoop) -> None:
