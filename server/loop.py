@@ -104,7 +104,10 @@ class ControlLoop:
                 self.stage.halt()
             except Exception:
                 log.exception("halting the stage at shutdown failed")
-            self.stage.close()
+            try:
+                self.stage.close()
+            except Exception:  # shutdown goes on: the store must still be closed
+                log.exception("closing the stage failed")
 
     @property
     def running(self) -> bool:
