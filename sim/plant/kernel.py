@@ -21,12 +21,15 @@ One servo period, in order (sample, compute, actuate: a one-period delay as on t
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from typing import Literal
 
 import numpy as np
 
 from sim.types import FloatArray
+
+_log = logging.getLogger(__name__)
 
 # Order of the scalars in the ``pars`` vector.
 PARS = (
@@ -270,12 +273,20 @@ def _compile() -> bool:
     except ImportError:  # pragma: no cover - numba is a declared dependency
         return False
     g = globals()
+    compiled = {}
+    cache = True
     for name in _SCALAR:
         # Helpers are inlined into their callers at numba's IR level: a call between
         # compiled functions marshals every array argument (a split servo step ran at
         # half speed).
         inline: Literal["never", "always"] = "never" if name in _ENTRY_POINTS else "always"
-        g[name] = numba.njit(cache=True, nogil=True, inline=inline)(g[name])
+        try:
+            compiled[name] = numba.njit(cache=cache, nogil=True, inline=inline)(g[name])
+        except RuntimeError as exc:  # no writable cache directory: compile every run
+            _log.warning("numba cannot cache the plant kernels (%s); set NUMBA_CACHE_DIR", exc)
+            cache = False
+            compiled[name] = numba.njit(cache=False, nogil=True, inline=inline)(g[name])
+        g[name] = compiled[name]
     return True
 
 
