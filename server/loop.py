@@ -67,10 +67,14 @@ class ControlLoop:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         # Loop-thread state (touched only inside step(), under _step_lock).
-        self._readings: Readings = stage.connect()
         self._out: ControllerOutput | None = None
         self._fault: str | None = None
         self._connected = True
+        try:
+            self._readings: Readings = stage.connect()
+        except NotConnectedError as exc:  # serve anyway: 503 until a reset reconnects
+            self._readings = _NO_READINGS
+            self._on_fault(exc)
         self._halted = False
         self._hold_um = self._clip(self._readings.strain_um)
         self._applied_move = 0
@@ -369,6 +373,7 @@ class ControlLoop:
 
 
 _AXIS_FIELD: dict[str, str] = {"x": "x_um", "y": "y_um", "gamma": "gamma_urad"}
+_NO_READINGS = Readings(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None)
 _RT_PRIORITY = 10  # low among real-time priorities: above every ordinary process
 
 

@@ -180,3 +180,33 @@ def test_wait_on_the_wall_clock_uses_the_thread() -> None:
     finally:
         loop.stop()
     assert snap.on_target
+
+
+class UnpluggedStage(SimStage):
+    """A stage whose device is not there at start-up, and is plugged in later."""
+
+    def __init__(self) -> None:
+        super().__init__(seed=2)
+        self.plugged = False
+
+    def connect(self) -> Readings:
+        if not self.plugged:
+            raise NotConnectedError("no answer from the controller")
+        return super().connect()
+
+
+def test_starts_disconnected_refuses_with_503_then_reconnects_on_reset() -> None:
+    stage = UnpluggedStage()
+    loop = make_loop(stage)
+    snap = loop.step()
+    assert not snap.connected
+    assert snap.fault is not None
+    with pytest.raises(NotConnectedError) as info:
+        loop.request_move(POSE, "test")
+    assert info.value.status_code == 503
+    stage.plugged = True
+    loop.reset("test")
+    snap = loop.advance(0.01)
+    assert snap.connected
+    assert snap.fault is None
+    loop.wait_on_target(loop.request_move(POSE, "test"), 1.0)
