@@ -360,9 +360,10 @@ class ControlLoop:
             return (s.move_id >= move_id and s.on_target) or s.fault is not None or s.halted
 
         if not self.wait_until(arrived, timeout_s):
+            flags = zip(("x", "y", "gamma"), self._snapshot.on_target_axes, strict=True)
+            axes = ", ".join(f"{a} {'on target' if ok else 'not yet'}" for a, ok in flags)
             raise SettleTimeoutError(
-                f"move {move_id} not on target within {timeout_s:g} s "
-                f"(axes on target x, y, gamma: {self._snapshot.on_target_axes})"
+                f"move {move_id} not on target within {timeout_s:g} s ({axes})"
             )
         snap = self._snapshot
         if snap.fault is not None:
