@@ -20,7 +20,11 @@ RUN pip install --no-cache-dir . \
 
 USER 1000
 WORKDIR /home/stage
+# Compile the plant's numba kernels once at build time, into a cache the user owns;
+# without it every start pays several seconds of compilation.
+ENV NUMBA_CACHE_DIR=/home/stage/.cache/numba
+RUN python -c "from sim.plant import SimulatedStage; SimulatedStage()"
 VOLUME ["/home/stage/data"]
 EXPOSE 8000
-HEALTHCHECK --interval=30s --timeout=3s CMD ["python", "-c", "import urllib.request,sys; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/api/health').status != 200)"]
+HEALTHCHECK --interval=30s --timeout=5s CMD ["microstage", "health", "--timeout-s", "3"]
 CMD ["microstage", "serve", "--host", "0.0.0.0", "--port", "8000", "--data-dir", "/home/stage/data"]

@@ -15,7 +15,11 @@ import sys
 from collections.abc import Sequence
 from typing import Protocol, cast
 
-COMMAND_MODULES: tuple[str, ...] = ("server.cli.experiment", "server.cli.serve")
+COMMAND_MODULES: tuple[str, ...] = (
+    "server.cli.experiment",
+    "server.cli.serve",
+    "server.cli.health",
+)
 
 
 class Command(Protocol):
