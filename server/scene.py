@@ -160,6 +160,8 @@ class StageScene:
 
     def _build(self, server: viser.ViserServer) -> None:
         server.scene.set_up_direction("+z")
+        # Shadow maps cost most of a frame in software WebGL, and a flat stage gains little.
+        server.scene.configure_default_lights(cast_shadow=False)
         server.initial_camera.position = (0.0, -50.0, 68.0)
         server.initial_camera.look_at = (0.0, 0.0, 0.0)
         server.gui.configure_theme(

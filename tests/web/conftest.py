@@ -7,44 +7,25 @@ except under ``CI=true`` where a missing browser fails them. WebGL runs on Swift
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import pytest
-from browser_console import Console
+from browser_console import CHROMIUM, CHROMIUM_ARGS, VIEWPORT, Console, require_chromium
 from playwright.sync_api import expect
 
 from server.app import create_app
 from server.settings import Settings
 from server.testing import free_port, serve_in_thread
 
-CHROMIUM = Path("/usr/bin/chromium")
-VIEWPORT = {"width": 1280, "height": 800}
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
-
-
-def _require_chromium() -> None:
-    if CHROMIUM.is_file() and os.access(CHROMIUM, os.X_OK):
-        return
-    why = f"{CHROMIUM} is missing: run `make browser` (apt-get install chromium)"
-    if os.environ.get("CI", "").lower() == "true":
-        pytest.fail(f"CI requires the browser tests: {why}")
-    pytest.skip(why)
+# The 3D view renders on SwiftShader in the page's own process: on a loaded machine the
+# page's scripts can lag by seconds, which is slow, not wrong.
+expect.set_options(timeout=15_000)
 
 
 @pytest.fixture(scope="session")
 def browser() -> Iterator[Any]:
-    _require_chromium()
+    require_chromium()
     from playwright.sync_api import sync_playwright  # after the check: a clear skip first
 
     with sync_playwright() as p:
@@ -56,7 +37,7 @@ def browser() -> Iterator[Any]:
 @pytest.fixture(scope="module")
 def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     """The console on the simulated stage, wall clock, with the 3D view."""
-    _require_chromium()
+    require_chromium()
     settings = Settings(data_dir=tmp_path_factory.mktemp("web"), viser_port=free_port())
     with serve_in_thread(create_app(settings)) as url:
         yield url
