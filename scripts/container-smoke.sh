@@ -29,13 +29,13 @@ if ! "${PODMAN[@]}" image exists "$BASE_TAG"; then
 fi
 
 echo "== build $IMAGE"
-buildah --storage-driver vfs bud --pull=never --isolation chroot \
+buildah --storage-driver vfs bud --format docker --pull=never --isolation chroot \
   -v /etc/ssl/certs/ca-certificates.crt:/etc/ssl/certs/ca-certificates.crt:ro \
   -t "$IMAGE" . >/tmp/microstage-container-build.log 2>&1 \
   || { tail -30 /tmp/microstage-container-build.log; exit 1; }
 
 echo "== run it on 127.0.0.1:$PORT"
-cid=$("${PODMAN[@]}" run -d --ulimit nofile=1024:1024 -e MICROSTAGE_TOKEN="$TOKEN" \
+cid=$("${PODMAN[@]}" run -d --ulimit nofile=1024:1024 --ulimit nproc=4096:4096 -e MICROSTAGE_TOKEN="$TOKEN" \
   -p "127.0.0.1:$PORT:8000" "$IMAGE")
 trap '"${PODMAN[@]}" rm -f "$cid" >/dev/null 2>&1 || true' EXIT
 for _ in $(seq 60); do
