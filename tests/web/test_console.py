@@ -208,3 +208,16 @@ def test_three_point_run_fills_the_table(console: Console) -> None:
     assert len(csv.text.strip().splitlines()) == 1 + 6
     expect(page.locator("#runs tbody tr").first).to_contain_text("completed")
     console.screenshot("run")
+
+
+def test_a_scripted_move_shows_in_every_page(console: Console) -> None:
+    other = console.page.context.new_page()
+    other.goto(console.url + "/")
+    expect(other.get_by_role("status", name="Connection")).to_have_text("connected")
+    r = console.api("POST", "/api/move", x_um=2.5, y_um=-1.25, gamma_urad=-400.0)
+    assert r.status_code == 200, r.text
+    for page in (console.page, other):
+        expect(page.locator("#sp-x")).to_have_text("2.500")
+        expect(page.locator("#sp-y")).to_have_text("-1.250")
+        expect(page.locator("#sp-g")).to_have_text("-400.00")
+    other.close()
