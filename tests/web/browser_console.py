@@ -10,6 +10,7 @@ from typing import Any
 
 import httpx
 import pytest
+from playwright.sync_api import expect
 
 CHROMIUM = Path("/usr/bin/chromium")
 VIEWPORT = {"width": 1280, "height": 800}
@@ -77,3 +78,21 @@ class Console:
         self.page.screenshot(path=str(path))
         self.page.set_viewport_size(size)
         return path
+
+
+def open_console(
+    browser: Any, live: str, before_load: Callable[[Any], None] | None = None
+) -> Console:
+    """A fresh page on the console, the stage reset and moved inside its workspace."""
+    context = browser.new_context(viewport=VIEWPORT)
+    page = context.new_page()
+    c = Console(page, live)
+    c.api("POST", "/api/reset")
+    c.api("PUT", "/api/loop", mode="open")
+    r = c.api("POST", "/api/move", x_um=0.0, y_um=0.0, gamma_urad=-380.0, wait=True, timeout_s=10)
+    assert r.status_code == 200, r.text
+    if before_load is not None:
+        before_load(page)
+    page.goto(live + "/")
+    expect(page.get_by_role("status", name="Connection")).to_have_text("connected")
+    return c

@@ -11,7 +11,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from browser_console import CHROMIUM, CHROMIUM_ARGS, VIEWPORT, Console, require_chromium
+from browser_console import CHROMIUM, CHROMIUM_ARGS, Console, open_console, require_chromium
 from playwright.sync_api import expect
 
 from server.app import create_app
@@ -45,15 +45,6 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
 
 @pytest.fixture
 def console(browser: Any, live: str) -> Iterator[Console]:
-    """A fresh page on the console, the stage reset and moved inside its workspace."""
-    context = browser.new_context(viewport=VIEWPORT)
-    page = context.new_page()
-    c = Console(page, live)
-    c.api("POST", "/api/reset")
-    c.api("PUT", "/api/loop", mode="open")
-    r = c.api("POST", "/api/move", x_um=0.0, y_um=0.0, gamma_urad=-380.0, wait=True, timeout_s=10)
-    assert r.status_code == 200, r.text
-    page.goto(live + "/")
-    expect(page.get_by_role("status", name="Connection")).to_have_text("connected")
+    c = open_console(browser, live)
     yield c
-    context.close()
+    c.page.context.close()

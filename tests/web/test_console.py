@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from browser_console import Console
+from browser_console import Console, open_console
 from matplotlib import image
 from playwright.sync_api import expect
 
@@ -221,3 +221,31 @@ def test_a_scripted_move_shows_in_every_page(console: Console) -> None:
         expect(page.locator("#sp-y")).to_have_text("-1.250")
         expect(page.locator("#sp-g")).to_have_text("-400.00")
     other.close()
+
+
+def test_held_jog_stops_when_the_stream_drops(browser: Any, live: str) -> None:
+    routes: list[Any] = []
+
+    def through(ws: Any) -> None:  # pass /ws through, keeping a handle to cut it
+        ws.connect_to_server()
+        routes.append(ws)
+
+    c = open_console(browser, live, lambda page: page.route_web_socket(_is_stream, through))
+    try:
+        c.page.get_by_label("step 0.01 µm").check()
+        c.page.get_by_role("button", name="Jog +x").hover()
+        c.page.mouse.down()
+        time.sleep(1.0)
+        routes[-1].close()  # the page sees its stream drop, the button still held
+        x = _steady(c, "setpoint", "x_um")
+        assert x > 3 * 0.01
+        time.sleep(0.6)
+        assert c.state()["setpoint"]["x_um"] == x
+        c.page.mouse.up()
+        expect(c.page.get_by_role("status", name="Connection")).to_have_text("connected")
+    finally:
+        c.page.context.close()
+
+
+def _is_stream(url: str) -> bool:
+    return url.endswith("/ws")
