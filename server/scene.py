@@ -182,6 +182,13 @@ class StageScene:
         for i in range(3):
             base = (*rest.pzt_base_mm[i], Z_LINKS_MM)
             sc.add_icosphere(f"/stage/pzt_base{i + 1}", 1.0, (70, 70, 70), position=base)
+            sc.add_label(f"/labels/pzt{i + 1}", f"PZT{i + 1}", position=base, anchor="top-center")
+        # Jog directions at a glance: +x red, +y green, in a corner of the base.
+        axes = np.array([[[-40, -40, 0.1], [-32, -40, 0.1]], [[-40, -40, 0.1], [-40, -32, 0.1]]])
+        rgb = np.array([[[220, 40, 40]] * 2, [[40, 170, 60]] * 2], dtype=np.uint8)
+        sc.add_line_segments("/axes", axes.astype(np.float32), rgb, thickness=0.8)
+        for name, at in (("+x", (-30.0, -40.0, 0.1)), ("+y", (-40.0, -30.0, 0.1))):
+            sc.add_label(f"/labels/{name}", name, position=at, anchor="center-center")
 
     def _build_moving(self, server: viser.ViserServer) -> None:
         sc, h = server.scene, self.handles
