@@ -22,7 +22,7 @@ import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import viser
@@ -30,8 +30,10 @@ import viser
 from server.loop import ControlLoop
 from server.settings import Settings
 from server.snapshot import StateSnapshot
+from server.stages import StageError
 from sim import drawing, workspace
 from sim.types import FloatArray, Pose
+from sim.workspace import Reachability
 
 log = logging.getLogger(__name__)
 
@@ -47,16 +49,6 @@ PRESETS = ("×1", "×30", "×300", "×1000", "×5000")
 SOURCE = "viser"
 
 
-class SceneLoop(Protocol):
-    """What the scene needs of the control loop (``server.loop.ControlLoop``)."""
-
-    def snapshot(self) -> StateSnapshot: ...
-
-    def check(self, pose: Pose) -> Any: ...
-
-    def request_move(self, pose: Pose, source: str) -> Any: ...
-
-
 @dataclass(frozen=True)
 class ClickOutcome:
     """What a click on the base plane did: the pose asked for, and why it was refused."""
@@ -65,19 +57,10 @@ class ClickOutcome:
     refused: str | None  # None when the move was accepted
 
 
-def refusal_text(result: Any) -> str | None:
-    """The reason a dry-run check refuses a pose, or None when it is reachable.
-
-    Accepts the loop's check result (a ``sim.workspace.Reachability`` or an object with
-    ``reachable`` and ``limiting``/``reason``).
-    """
-    if bool(getattr(result, "reachable", True)):
-        return None
-    limiting = getattr(result, "limiting", None)
-    if limiting is not None and hasattr(limiting, "describe"):
-        return str(limiting.describe())
-    reason = getattr(result, "reason", None) or getattr(result, "detail", None)
-    return str(reason) if reason else "pose outside the workspace"
+def refusal_text(result: Reachability) -> str | None:
+    """Why the loop's dry-run check refuses a pose (naming the actuator), None if reachable."""
+    limiting = result.limiting
+    return None if limiting is None else limiting.describe()
 
 
 def _yaw_wxyz(angle_rad: float) -> FloatArray:
@@ -94,7 +77,7 @@ class StageScene:
 
     def __init__(
         self,
-        loop: SceneLoop,
+        loop: ControlLoop,
         *,
         workspace_xy_um: Callable[[float], FloatArray],
         stroke_um: tuple[float, float],
@@ -303,7 +286,7 @@ class StageScene:
             return ClickOutcome(pose, why)
         try:
             self._loop.request_move(pose, SOURCE)
-        except Exception as exc:  # the loop's own refusal (halted, faulted, ...)
+        except StageError as exc:  # the loop's own refusal: halted, faulted, held by a run
             return ClickOutcome(pose, str(exc) or type(exc).__name__)
         return ClickOutcome(pose, None)
 
