@@ -33,6 +33,7 @@ import server
 from server import viser_proxy
 from server.api import motion, runs, state, ws
 from server.api.convert import StateEncoder, violation_out
+from server.api.docs import install_docs
 from server.events import EventBus
 from server.loop import ControlLoop
 from server.runs import RunManager
@@ -214,6 +215,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=VERSION,
         summary="3-DOF compliant micromotion stage: REST API and state stream",
         lifespan=lifespan,
+        docs_url=None,  # served from local assets by install_docs: no CDN needed
+        redoc_url=None,
     )
     app.state.settings = settings
     app.add_exception_handler(StageError, _stage_error)
@@ -221,6 +224,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_exception_handler(StarletteHTTPException, _http_error)
     for module in (state, motion, runs, ws):
         app.include_router(module.router)
+    install_docs(app)
     # --- 3D view: server/viser_proxy.py ---
     app.include_router(viser_proxy.build_router(lambda c: authorized(c, settings.token_value())))
     # --- end 3D view proxy ---
