@@ -233,6 +233,25 @@ function wireJogPad() {
   document.addEventListener("visibilitychange", () => { if (document.hidden) stopHold(); });
 }
 
+// The 3D view is a same-origin iframe (/viser/ is proxied), so while it has focus the same
+// keys jog there too: captured before viser sees them, and a held jog stops when it loses
+// focus. Escape halts from inside the view as it does everywhere else on the page.
+function wireViewKeys() {
+  const frame = $("view3d");
+  frame.addEventListener("load", () => {
+    const win = frame.contentWindow;
+    if (!win || win.location.origin !== location.origin) return;
+    win.addEventListener("keydown", (e) => {
+      if (e.key === "Escape") { command("POST", "/api/halt"); return; }
+      if (e.target && ["INPUT", "TEXTAREA", "SELECT"].includes(e.target.tagName)) return;
+      onPadKey(e);
+      if (e.defaultPrevented) e.stopPropagation();
+    }, true);
+    win.addEventListener("keyup", (e) => { if (ui.hold && ui.hold.key === e.key) stopHold(); }, true);
+    win.addEventListener("blur", stopHold);
+  });
+}
+
 function onPadKey(e) {
   const jog = KEY_JOGS[e.key];
   if (jog) {
@@ -431,6 +450,7 @@ function start() {
   buildLadder("steps-urad", STEPS_URAD, "µrad", "stepUrad");
   $("step-now").textContent = stepText();
   wireJogPad();
+  wireViewKeys();
   wireCommands();
   wireRuns();
   $("view3d").src = `/viser/${location.search}`; // the token, if any, travels along

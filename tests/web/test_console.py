@@ -99,6 +99,19 @@ def test_keys_jog_only_while_the_pad_has_focus(console: Console) -> None:
     console.wait_for(lambda s: abs(s["setpoint"]["x_um"] + 1.0) < 1e-9)
 
 
+def test_keys_jog_while_the_3d_view_has_focus(console: Console) -> None:
+    page = console.page
+    _canvas(console)
+    view = page.locator("#view3d").element_handle().content_frame()
+    view.evaluate("() => window.focus()")
+    page.keyboard.press("ArrowRight")
+    console.wait_for(lambda s: abs(s["setpoint"]["x_um"] - STEP_UM) < 1e-9)
+    page.keyboard.press("PageUp")
+    console.wait_for(lambda s: abs(s["setpoint"]["gamma_urad"] + 380.0 - STEP_URAD) < 1e-9)
+    page.keyboard.press("Escape")  # halts from inside the view too
+    console.wait_for(lambda s: s["halted"] is True)
+
+
 def test_hold_to_jog_stops_on_release(console: Console) -> None:
     page = console.page
     page.get_by_label("step 0.01 µm").check()
