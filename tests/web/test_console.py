@@ -31,6 +31,12 @@ def _pixels(png: bytes) -> np.ndarray:
     return rgb
 
 
+def _repeats_while_held(c: Console, steps: int = 4, step_um: float = 0.01) -> None:
+    """Wait until a held jog has repeated: by events, not by a fixed sleep, since a page
+    sharing its process with the software-rendered 3D view may lag on a loaded machine."""
+    c.wait_for(lambda s: s["setpoint"]["x_um"] > (steps - 0.5) * step_um, timeout_s=15)
+
+
 def _steady(c: Console, key: str, axis: str, settle_s: float = 0.6) -> float:
     """The setpoint's value on one axis once nothing has changed it for settle_s."""
     last = c.state()[key][axis]
@@ -117,10 +123,9 @@ def test_hold_to_jog_stops_on_release(console: Console) -> None:
     page.get_by_label("step 0.01 µm").check()
     page.get_by_role("button", name="Jog +x").hover()
     page.mouse.down()
-    time.sleep(1.2)
+    _repeats_while_held(console)
     page.mouse.up()
     x = _steady(console, "setpoint", "x_um")
-    assert x > 3 * 0.01  # it repeated while held
     time.sleep(0.6)
     assert console.state()["setpoint"]["x_um"] == x  # and stopped on release
 
@@ -130,11 +135,10 @@ def test_held_key_stops_when_the_pad_loses_focus(console: Console) -> None:
     page.get_by_label("step 0.01 µm").check()
     page.get_by_label("Jog pad (focus it to use the keyboard)").focus()
     page.keyboard.down("ArrowRight")
-    time.sleep(1.0)
+    _repeats_while_held(console)
     page.get_by_label("Target x (µm)").focus()  # blur the pad, the key still down
     x = _steady(console, "setpoint", "x_um")
     page.keyboard.up("ArrowRight")
-    assert x > 3 * 0.01
     time.sleep(0.6)
     assert console.state()["setpoint"]["x_um"] == x
 
@@ -248,10 +252,9 @@ def test_held_jog_stops_when_the_stream_drops(browser: Any, live: str) -> None:
         c.page.get_by_label("step 0.01 µm").check()
         c.page.get_by_role("button", name="Jog +x").hover()
         c.page.mouse.down()
-        time.sleep(1.0)
+        _repeats_while_held(c)
         routes[-1].close()  # the page sees its stream drop, the button still held
         x = _steady(c, "setpoint", "x_um")
-        assert x > 3 * 0.01
         time.sleep(0.6)
         assert c.state()["setpoint"]["x_um"] == x
         c.page.mouse.up()
