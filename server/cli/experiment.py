@@ -61,6 +61,13 @@ def main(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"microstage experiment {exp.NAME}: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a figure or file that cannot be written: say which, no traceback
+        where = exc.filename if exc.filename is not None else "output"
+        print(
+            f"microstage experiment {exp.NAME}: error: cannot write {where}: {exc.strerror or exc}",
+            file=sys.stderr,
+        )
+        return 2
     if args.json:
         json.dump(result, sys.stdout, indent=2, allow_nan=False)
         sys.stdout.write("\n")

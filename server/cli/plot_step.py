@@ -1,7 +1,7 @@
 """The step-response figure: x, y, γ against time, open and closed loop, true and measured.
 
-Kept apart from ``server.cli.plotting`` (another room's module) and drawn the same way:
-a bare matplotlib ``Figure`` on an Agg canvas, no pyplot, no global state.
+Drawn like every CLI figure (``server.cli.plotting.new_figure``): a bare matplotlib
+``Figure`` on an Agg canvas, no pyplot, no global state.
 """
 
 from __future__ import annotations
@@ -9,30 +9,19 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-_MISSING = (
-    "microstage: drawing a figure needs matplotlib; install the plot extra: "
-    "pip install 'microstage-console[plot]'"
-)
-_PANELS = (("x_um", "Δx (µm)"), ("y_um", "Δy (µm)"), ("gamma_urad", "Δγ (µrad)"))
-_COLOURS = {"open": "tab:orange", "closed": "tab:blue"}
+from server.cli.plotting import LOOP_COLOURS, PANELS, new_figure
 
 
 def plot_step(result: dict[str, Any], path: str | Path) -> Path:
     """Draw a step result dict (``sim.experiments.step``) to a PNG at ``path``."""
-    try:
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-    except ImportError:
-        raise SystemExit(_MISSING) from None
     out = Path(path)
-    fig = Figure(figsize=(10.0, 7.0), layout="constrained")
-    FigureCanvasAgg(fig)
+    fig = new_figure(10.0, 7.0)
     axes = fig.subplots(3, 1, sharex=True)
-    for ax, (key, label) in zip(axes, _PANELS, strict=True):
+    for ax, (key, label) in zip(axes, PANELS, strict=True):
         for mode, loop in result["loops"].items():
             tr = loop["trace"]
             t_ms = [1e3 * t for t in tr["t_s"]]
-            colour = _COLOURS.get(mode, "k")
+            colour = LOOP_COLOURS.get(mode, "k")
             ax.plot(t_ms, tr["measured"][key], color=colour, lw=0.6, alpha=0.35)
             ax.plot(t_ms, tr[key], color=colour, lw=1.5, label=f"{mode} loop (true)")
         ax.axhline(result["desired"][key], color="k", ls="--", lw=0.8, label="desired")

@@ -12,10 +12,11 @@ _MISSING = (
     "microstage: drawing a figure needs matplotlib; install the plot extra: "
     "pip install 'microstage-console[plot]'"
 )
-_PANELS = (("x_um", "Δx (µm)"), ("y_um", "Δy (µm)"), ("gamma_urad", "Δγ (µrad)"))
+PANELS = (("x_um", "Δx (µm)"), ("y_um", "Δy (µm)"), ("gamma_urad", "Δγ (µrad)"))
+LOOP_COLOURS = {"open": "tab:orange", "closed": "tab:blue"}
 
 
-def _new_figure(width_in: float, height_in: float) -> Any:
+def new_figure(width_in: float, height_in: float) -> Any:
     try:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
@@ -33,11 +34,11 @@ def plot_sweep(result: dict[str, Any], path: str | Path) -> Path:
     because at full scale the models overlap to within a line width.
     """
     out = Path(path)
-    fig = _new_figure(10.0, 7.5)
+    fig = new_figure(10.0, 7.5)
     axes = fig.subplots(2, 2).ravel()
     ext = result["l_um"]
     pzt = result["pzt"]
-    for ax, (key, label) in zip(axes[:3], _PANELS, strict=True):
+    for ax, (key, label) in zip(axes[:3], PANELS, strict=True):
         for i, c in enumerate(result["curves"]):
             ax.plot(ext, c[key], marker="os^vD"[i % 5], ms=4, lw=1.2, label=c["label"])
         ax.set(xlabel=f"PZT{pzt} extension Δl{pzt} (µm)", ylabel=label)

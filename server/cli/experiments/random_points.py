@@ -32,6 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=DEFAULT_SETTLE_S,
         help=f"time at each point before the reading, s (default {DEFAULT_SETTLE_S:g})",
     )
+    parser.add_argument(
+        "--plot", metavar="FILE", help="also draw Figure 7 and Table II (FILE.png, .svg or .pdf)"
+    )
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -43,6 +46,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     result = random_points(args.n, args.seed, _LOOPS[args.loop], settle_s=args.settle_s)
     out = result.to_dict()
     out["wall_s"] = time.perf_counter() - start
+    if args.plot:
+        from server.cli.plot_points import plot_points  # matplotlib: optional, slow to import
+
+        out["plot"] = str(plot_points(out, args.plot))
     return out
 
 
@@ -85,4 +92,6 @@ def render(result: dict[str, Any]) -> str:
     lines.append(
         "ours: one eddy-current reading per point, as the paper; true: the simulator's truth."
     )
+    if "plot" in result:
+        lines.append(f"figure: {result['plot']}")
     return "\n".join(lines)

@@ -45,10 +45,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         # Imported here: matplotlib is an optional extra and slow to import.
         from server.cli.plotting import plot_sweep
 
-        try:
-            plot_sweep(result, args.plot)
-        except OSError as exc:
-            raise ValueError(f"cannot write {args.plot}: {exc.strerror or exc}") from exc
+        plot_sweep(result, args.plot)  # an unwritable path: exit 2 in server.cli.experiment
         _log.info("wrote %s", args.plot)
     return result
 
