@@ -30,12 +30,6 @@ def client(tmp_path: Path) -> Iterator[TestClient]:
 
 
 @pytest.fixture
-def loop(client: TestClient) -> ControlLoop:
-    lp: ControlLoop = client.app.state.loop  # type: ignore[attr-defined]
-    return lp
-
-
-@pytest.fixture
 def scene(client: TestClient) -> StageScene:
     sc: StageScene = client.app.state.scene  # type: ignore[attr-defined]
     return sc
