@@ -43,7 +43,7 @@ from server.settings import VERSION, Settings
 from server.stages import LimitError, StageError, make_stage
 from server.store import Store
 from sim.controller import Controller, ControllerConfig
-from sim.linear import LinearKinematics
+from sim.kinematics import StageKinematics
 
 log = logging.getLogger(__name__)
 
@@ -69,7 +69,7 @@ def build_loop(settings: Settings, bus: EventBus) -> ControlLoop:
     stage = make_stage(settings)
     config = ControllerConfig(stroke=stage.info.stroke, rate_hz=settings.loop_hz)
     controller = Controller(config)
-    kinematics = LinearKinematics(config.jacobian)
+    kinematics = StageKinematics.from_jacobian(config.jacobian)
     return ControlLoop(
         stage,
         controller,

@@ -26,7 +26,7 @@ from server.loop_state import Command, Gate, Halt, Move, Reset, SetMode
 from server.snapshot import ClockName, LatencyRing, LoopStats, StateSnapshot
 from server.stages import FaultError, NotConnectedError, Readings, SettleTimeoutError, Stage
 from sim.controller import Controller, ControllerOutput, LoopMode
-from sim.linear import LinearKinematics
+from sim.kinematics import StageKinematics
 from sim.types import Actuators, Pose
 from sim.workspace import Reachability
 
@@ -43,22 +43,24 @@ class ControlLoop:
         self,
         stage: Stage,
         controller: Controller,
-        kinematics: LinearKinematics,
+        kinematics: StageKinematics,
         bus: EventBus,
         rate_hz: float = 1000.0,
         clock: ClockName = "wall",
         realtime: bool = False,
+        start_halted: bool = False,
     ) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError("require rate_hz > 0")
         self.stage = stage
         self.bus = bus
-        self.rate_hz = rate_hz
+        # The loop runs no faster than the backend can exchange (a TCP link's round trips).
+        self.rate_hz = min(rate_hz, stage.info.max_rate_hz)
         self.clock: ClockName = clock
         self.realtime = realtime
         self._ctl = controller
         self.kinematics = kinematics
-        self._period_s = 1.0 / rate_hz
+        self._period_s = 1.0 / self.rate_hz
         self._queue: queue.SimpleQueue[Command] = queue.SimpleQueue()
         self._step_lock = threading.Lock()
         self._tick_cond = threading.Condition()
@@ -66,17 +68,25 @@ class ControlLoop:
         self._ring = LatencyRing()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._stop_now = threading.Event()  # a halt asked from another thread, not yet applied
         # Loop-thread state (touched only inside step(), under _step_lock).
         self._out: ControllerOutput | None = None
         self._fault: str | None = None
         self._connected = True
+        self._halted = False
+        self._measured: Pose | None = None
+        self._hold_um = Actuators(0.0, 0.0, 0.0)
+        self._reconnector: threading.Thread | None = None
+        self.reconnect_backoff_s = (0.2, 5.0)  # first and longest wait between attempts
         try:
             self._readings: Readings = stage.connect()
-        except NotConnectedError as exc:  # serve anyway: 503 until a reset reconnects
+        except NotConnectedError as exc:  # serve anyway: 503 while the supervisor retries
             self._readings = _NO_READINGS
             self._on_fault(exc)
-        self._halted = False
-        self._hold_um = self._clip(self._readings.strain_um)
+        else:
+            self._take_position()
+        if start_halted:  # a restarted stage process: hold what the device holds
+            self._halted = self._gate.halted = True
         self._applied_move = 0
         self._ticks = 0
         self._overruns = 0
@@ -105,11 +115,7 @@ class ControlLoop:
             self._thread = None
         with self._step_lock:
             try:
-                self.stage.halt()
-            except Exception:
-                log.exception("halting the stage at shutdown failed")
-            try:
-                self.stage.close()
+                self.stage.close()  # the device keeps holding its targets: nothing moves
             except Exception:  # shutdown goes on: the store must still be closed
                 log.exception("closing the stage failed")
 
@@ -169,13 +175,25 @@ class ControlLoop:
         return snap
 
     def _tick(self, dt_s: float) -> None:
+        if not self._connected:
+            return  # the reconnector owns the link until it is back
         r = self._readings
         if self._halted:
-            self._readings = self.stage.exchange(self._hold_um, dt_s)
+            self._read(self.stage.exchange(None, dt_s))
             return
-        out = self._ctl.update(r.strain_um, r.sensor_pose, dt_s)
-        self._readings = self.stage.exchange(Actuators(*out.targets_um), dt_s)
+        out = self._ctl.update(r.strain_um, self._measured, dt_s)
+        if self._stop_now.is_set():  # a halt overtook this tick: command nothing
+            self._read(self.stage.exchange(None, dt_s))
+            return
+        self._read(self.stage.exchange(Actuators(*out.targets_um), dt_s))
         self._out = out
+
+    def _read(self, r: Readings) -> None:
+        """Keep the readings, and the pose the probes give (the one kinematics object)."""
+        self._readings = r
+        self._measured = (
+            None if r.probe_um is None else self.kinematics.pose_from_probes(r.probe_um)
+        )
 
     def _drain(self) -> None:
         while True:
@@ -189,28 +207,39 @@ class ControlLoop:
         if isinstance(cmd, Halt):
             self._halted = True
             self._out = None
-            self._readings = self.stage.halt()
-            self._hold_um = self._clip(self._readings.strain_um)
+            if self._connected:
+                self._read(self.stage.exchange(None, 0.0))
+                self._hold_um = self.stage.held_targets()
         elif isinstance(cmd, Reset):
-            self._reset(cmd.pose)
+            self._reset()
         elif isinstance(cmd, SetMode):
             self._ctl.set_mode(cmd.mode)
         elif not (self._halted or self._fault):  # a move queued just before a halt is dropped
             self._ctl.set_setpoint(cmd.pose)
             self._applied_move = cmd.move_id
 
-    def _reset(self, here: Pose) -> None:
-        """Clear fault and halt, and take the current position as the setpoint: nothing jumps."""
-        if not self._connected:
-            self._readings = self.stage.connect()
-            self._connected = True
-        self._fault = None
-        self._halted = False
-        self._out = None
+    def _take_position(self) -> Pose:
+        """Make the device's held targets the setpoint: start-up, reconnect and reset never jump."""
+        self._hold_um = self.stage.held_targets()
+        here = self.pose_at(self._hold_um)
         mode = self._ctl.mode
         self._ctl.reset()  # clears the integrators, and the mode, which the operator chose
         self._ctl.set_mode(mode)
         self._ctl.set_setpoint(here)
+        with self._gate.lock:
+            self._gate.commanded = here
+        return here
+
+    def _reset(self) -> None:
+        """Clear fault and halt; the setpoint becomes where the device holds: nothing jumps."""
+        if not self._connected:
+            raise NotConnectedError("the stage is not connected; waiting for the link to return")
+        self.stage.rearm()
+        self._stop_now.clear()
+        self._fault = None
+        self._halted = False
+        self._out = None
+        self._take_position()
 
     def _on_fault(self, exc: BaseException) -> None:
         log.error("control loop fault: %r", exc, exc_info=exc)
@@ -219,13 +248,43 @@ class ControlLoop:
         self._out = None
         if isinstance(exc, NotConnectedError):
             self._connected = False
+            self._start_reconnector()
         else:
             try:
-                self._readings = self.stage.halt()
+                self.stage.emergency_stop()
             except Exception:
-                log.exception("halting the stage after a fault failed too")
+                log.exception("stopping the stage after a fault failed too")
         self._gate.set_fault(message, connected=self._connected)
         self.bus.publish("fault", "loop", message=message)
+
+    def _start_reconnector(self) -> None:
+        if self._reconnector is not None and self._reconnector.is_alive():
+            return
+        self._reconnector = threading.Thread(
+            target=self._reconnect, name="stage-reconnect", daemon=True
+        )
+        self._reconnector.start()
+
+    def _reconnect(self) -> None:
+        """Supervise the link off the tick path: retry with backoff until connected or stopped."""
+        wait_s, longest_s = self.reconnect_backoff_s
+        while not self._stop.wait(wait_s):
+            try:
+                readings = self.stage.connect()
+            except Exception as exc:
+                log.info("stage still unreachable (%s); retrying in %.1f s", exc, wait_s)
+                wait_s = min(2 * wait_s, longest_s)
+                continue
+            with self._step_lock:
+                self._read(readings)
+                self._hold_um = self.stage.held_targets()
+                self._connected = True
+                self._halted = True  # back, but halted: a reset re-arms the console
+            with self._gate.lock:
+                self._gate.connected = True
+                self._gate.halted = True
+            self.bus.publish("reconnected", "loop", identity=self.stage.info.identity)
+            return
 
     # --- helpers ------------------------------------------------------------------
 
@@ -234,9 +293,9 @@ class ControlLoop:
         lo, hi = s.min_um, s.max_um
         return Actuators(*(min(max(v, lo), hi) for v in l_um))
 
-    def hold_pose(self, strain_um: tuple[float, float, float]) -> Pose:
+    def pose_at(self, l_um: tuple[float, float, float]) -> Pose:
         """The pose the feed-forward puts at these extensions, clipped into the stroke."""
-        v = self.kinematics.forward(np.asarray(self._clip(strain_um)))
+        v = self.kinematics.forward(np.asarray(self._clip(l_um)))
         return Pose(float(v[0]), float(v[1]), float(v[2]))
 
     def _make_stats(self) -> LoopStats:
@@ -255,7 +314,8 @@ class ControlLoop:
             tick=self._ticks,
             mode=self._ctl.mode,
             setpoint=self._ctl.setpoint,
-            measured=r.sensor_pose,
+            measured=self._measured,
+            probe_um=r.probe_um,
             true=r.true_pose,
             target_um=(target[0], target[1], target[2]),
             strain_um=r.strain_um,
@@ -315,18 +375,26 @@ class ControlLoop:
         self.bus.publish("loop", source, mode=mode)
 
     def halt(self, source: str) -> None:
-        """Stop where the stage is. Always accepted; motion is refused until ``reset``."""
+        """Stop where the stage is, now, from any thread. Always accepted; motion is refused
+        until ``reset``. The backend's thread-safe stop acts before the queue is read."""
+        self._stop_now.set()
         with self._gate.lock:
             self._gate.halted = True
+        try:
+            self.stage.emergency_stop()
+        finally:
             self._queue.put(Halt())
-        self.bus.publish("halt", source)
+            self.bus.publish("halt", source)
 
     def reset(self, source: str) -> None:
-        """Clear a halt or fault; the setpoint becomes where the stage stands."""
-        here = self.hold_pose(self._snapshot.strain_um)
-        with self._gate.lock:
+        """Clear a halt or fault; the setpoint becomes what the device holds."""
+        snap = self._snapshot
+        if not snap.connected:
+            raise NotConnectedError("the stage is not connected; waiting for the link to return")
+        here = self.pose_at(snap.target_um)  # what the device was last told to hold
+        with self._gate.lock:  # admit moves at once; the tick re-reads the device's targets
             self._gate.clear(here)
-            self._queue.put(Reset(here))
+            self._queue.put(Reset())
         self.bus.publish("reset", source)
 
     def reserve(self, owner: str) -> None:

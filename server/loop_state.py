@@ -89,7 +89,7 @@ class Halt:
 
 @dataclass(frozen=True)
 class Reset:
-    pose: Pose  # the new setpoint: where the stage stood when the reset was asked
+    """Clear halt and fault; the setpoint becomes what the device holds."""
 
 
 Command = Move | SetMode | Halt | Reset

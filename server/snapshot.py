@@ -43,7 +43,8 @@ class StateSnapshot:
     tick: int
     mode: LoopModeName
     setpoint: Pose
-    measured: Pose | None  # eddy-current sensors
+    measured: Pose | None  # from the eddy-current probes, through the kinematics object
+    probe_um: Triple | None  # the three raw probe gaps
     true: Pose | None  # the simulator's truth; None for hardware
     target_um: Triple  # actuator targets sent to the inner servo
     strain_um: Triple  # strain-gauge extensions

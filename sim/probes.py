@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -22,7 +23,7 @@ from sim.types import FloatArray, Pose
 Triple = tuple[float, float, float]
 _URAD = 1e-6
 _UM_PER_MM = 1e3
-_NEWTON_STEPS = 3  # the map is linear to ~1e-7 relative over the stroke: two steps suffice
+_NEWTON_STEPS = 3  # each quasi-Newton step gains a factor ~γ (1e-3): nm -> 1e-12 µm
 
 
 def _default_points_mm() -> tuple[tuple[float, float], ...]:
@@ -64,6 +65,11 @@ class ProbeGeometry:
             rows.append([nx, ny, (ny * px - nx * py) * _UM_PER_MM * _URAD])
         return np.array(rows, dtype=np.float64)
 
+    @cached_property
+    def _inverse_map(self) -> FloatArray:
+        inv: FloatArray = np.linalg.inv(self.linear_map()).astype(np.float64)
+        return inv
+
     def probes_from_pose(self, pose: Pose) -> Triple:
         """Exact gaps (µm) at ``pose``: probe ray against the rotated, shifted target plane."""
         g = pose.gamma_urad * _URAD
@@ -81,8 +87,7 @@ class ProbeGeometry:
 
     def pose_from_probes(self, probe_um: Triple) -> Pose:
         """The pose whose exact gaps are ``probe_um``: Newton from the linear solution."""
-        a = self.linear_map()
-        a_inv = np.linalg.inv(a)
+        a_inv = self._inverse_map
         d = np.asarray(probe_um, dtype=np.float64)
         if d.shape != (3,) or not np.all(np.isfinite(d)):
             raise ValueError("require three finite probe readings (µm)")

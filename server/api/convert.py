@@ -27,6 +27,7 @@ def state_dict(s: StateSnapshot) -> dict[str, Any]:
         "setpoint": pose_dict(s.setpoint),
         "measured": pose_dict(s.measured),
         "true": pose_dict(s.true),
+        "probe_um": None if s.probe_um is None else list(s.probe_um),
         "actuators": {
             "target_um": list(s.target_um),
             "measured_um": list(s.strain_um),

@@ -117,6 +117,9 @@ class StateOut(BaseModel):
     setpoint: PoseOut
     measured: PoseOut | None
     true: PoseOut | None
+    probe_um: list[float] | None = Field(
+        None, description="raw eddy-current gaps (µm) of probes 1-3, before the pose transform"
+    )
     actuators: ActuatorsOut
     on_target: bool
     on_target_axes: OnTargetAxesOut

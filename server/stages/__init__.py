@@ -1,15 +1,21 @@
-"""The Stage boundary: raw I/O of the stage, actuator targets in, readings out.
+"""The Stage boundary: raw I/O of the stage, actuator targets in, raw readings out.
 
 A backend holds no kinematics and no end-effector control law; those live above it and
 are shared by every backend. The inner PZT servo runs behind this boundary (on the PI
-controller for hardware, in ``sim.plant`` for the simulated stage). Errors form one small
-hierarchy whose members carry their HTTP status, mapped once in ``server.api``.
+controller for hardware, in ``sim.plant`` for the simulated stage), and the eddy-current
+probes cross it as three raw gaps in µm: the probe-to-pose transform sits above, in the
+one kinematics object. Backends are modules of this package found by name
+(``server/stages/NAME.py`` with a ``create(settings)``), as Klipper finds its kinematics.
+Errors form one small hierarchy whose members carry their HTTP status, mapped once in
+``server.app``.
 """
 
 from __future__ import annotations
 
+import importlib
+import pkgutil
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, ClassVar, Protocol
+from typing import TYPE_CHECKING, ClassVar, Protocol, cast
 
 from sim.types import Actuators, Pose
 from sim.workspace import StrokeRange, Violation
@@ -18,6 +24,8 @@ if TYPE_CHECKING:
     from server.settings import Settings
 
 Triple = tuple[float, float, float]
+Flags = tuple[bool, bool, bool]
+_ALL = (True, True, True)
 
 
 class StageError(Exception):
@@ -54,15 +62,30 @@ class SettleTimeoutError(StageError):
     status_code = 408
 
 
+class DeviceError(StageError):
+    """An error the device itself reported (a GCS error code and its text)."""
+
+    status_code = 502
+
+    def __init__(self, code: int, text: str, command: str = "") -> None:
+        where = f" after {command!r}" if command else ""
+        super().__init__(f"device error {code}{where}: {text}")
+        self.code = code
+        self.text = text
+        self.command = command
+
+
 @dataclass(frozen=True)
 class StageInfo:
-    """What a backend is and offers: stroke range (µm), sensors, inner servo rate."""
+    """What a backend is and offers: stroke (µm), probe inputs, rates, device identity."""
 
     kind: str
     stroke: StrokeRange
-    servo_rate_hz: float
-    has_end_effector_sensor: bool
+    servo_rate_hz: float  # the inner servo, on the device side
+    max_rate_hz: float  # the fastest exchange rate it sustains: the loop runs no faster
+    probe_channels: tuple[str, ...]  # names of the three eddy-current inputs; () if none
     has_truth: bool  # only a simulator knows the true pose
+    identity: str = ""  # e.g. the controller's *IDN? answer
     description: str = ""
 
 
@@ -71,40 +94,65 @@ class Readings:
     """One reading of the stage after an exchange; ``None`` where a sensor is absent."""
 
     t_s: float
-    strain_um: Triple
-    voltage_v: Triple
-    sensor_pose: Pose | None
-    true_pose: Pose | None = None
-    true_l_um: Triple | None = None
-    servo_on: tuple[bool, bool, bool] = (True, True, True)
+    strain_um: Triple  # strain-gauge extensions (GCS: POS?)
+    voltage_v: Triple  # amplifier outputs (GCS: VOL?)
+    probe_um: Triple | None  # raw eddy-current gaps (GCS: TSP? on the probe channels)
+    on_target: Flags = _ALL  # device-side, per actuator (GCS: ONT?)
+    servo_on: Flags = _ALL
+    device_error: DeviceError | None = None
+    true_pose: Pose | None = None  # simulator only
+    true_l_um: Triple | None = None  # simulator only
 
 
 class Stage(Protocol):
-    """A stage backend, driven by the control loop thread only (not thread-safe)."""
+    """A backend, driven by the control loop thread; only ``emergency_stop`` is thread-safe."""
 
     info: StageInfo
 
     def connect(self) -> Readings:
-        """Open the device (or the model); returns the first readings."""
+        """Open the device (I/O happens here, never in the constructor); the first readings."""
         ...
 
     def close(self) -> None:
-        """Release the device; the stage is left holding its position."""
+        """Release the device; it is left holding its position."""
         ...
 
-    def exchange(self, targets_um: Actuators, dt_s: float) -> Readings:
-        """Write actuator targets, let ``dt_s`` pass (advance or wait), read back."""
+    def exchange(self, targets_um: Actuators | None, dt_s: float) -> Readings:
+        """Write targets (``None``: command nothing), let ``dt_s`` pass, read back.
+
+        Raises NotConnectedError on a lost link and DeviceError for a reported error.
+        """
         ...
 
-    def halt(self) -> Readings:
-        """Stop where it is, on the device side; returns the readings at the stop."""
+    def held_targets(self) -> Actuators:
+        """The targets the device holds now: start-up, reconnect and reset begin here."""
         ...
+
+    def emergency_stop(self) -> None:
+        """Stop all motion where it is, from any thread, out of band (GCS: #24).
+
+        The stop latches: later targets are ignored (held where it stopped) until ``rearm``,
+        so a target computed in the tick the stop overtook cannot restart the motion.
+        """
+        ...
+
+    def rearm(self) -> None:
+        """Accept targets again after an emergency stop (the loop's reset)."""
+        ...
+
+
+class StageModule(Protocol):
+    def create(self, settings: Settings) -> Stage: ...
+
+
+def available() -> tuple[str, ...]:
+    """Names of the backend modules in this package."""
+    return tuple(sorted(m.name for m in pkgutil.iter_modules(__path__) if not m.ispkg))
 
 
 def make_stage(settings: Settings) -> Stage:
-    """The backend named by ``settings.stage``."""
-    if settings.stage == "sim":
-        from server.stages.sim import SimStage
-
-        return SimStage(seed=settings.seed, rate_hz=settings.loop_hz)
-    raise ValueError(f"unknown stage kind {settings.stage!r}")
+    """The backend named by ``settings.stage``: ``server.stages.<name>.create(settings)``."""
+    if settings.stage not in available():
+        raise ValueError(f"unknown stage {settings.stage!r}; available: {', '.join(available())}")
+    module = cast(StageModule, importlib.import_module(f"{__name__}.{settings.stage}"))
+    return module.create(settings)

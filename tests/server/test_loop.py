@@ -14,7 +14,7 @@ from server.loop import ControlLoop
 from server.stages import FaultError, LimitError, NotConnectedError, Readings
 from server.stages.sim import SimStage
 from sim.controller import Controller, ControllerConfig
-from sim.linear import LinearKinematics
+from sim.kinematics import StageKinematics
 from sim.types import Actuators, Pose
 
 POSE = Pose(1.0, -1.0, -300.0)
@@ -35,27 +35,37 @@ class FlakyStage(SimStage):
         self.fail_with: Exception | None = None
         self.halts = 0
 
-    def exchange(self, targets_um: Actuators, dt_s: float) -> Readings:
+    def exchange(self, targets_um: Actuators | None, dt_s: float) -> Readings:
         if self.fail_with is not None:
             raise self.fail_with
         return super().exchange(targets_um, dt_s)
 
-    def halt(self) -> Readings:
+    def emergency_stop(self) -> None:
         self.halts += 1
-        return super().halt()
+        super().emergency_stop()
 
 
 def make_loop(stage: SimStage | None = None, clock: str = "virtual") -> ControlLoop:
     stage = stage if stage is not None else SimStage(seed=1)
     config = ControllerConfig(stroke=stage.info.stroke)
-    return ControlLoop(
+    loop = ControlLoop(
         stage,
         Controller(config),
-        LinearKinematics(config.jacobian),
+        StageKinematics.from_jacobian(config.jacobian),
         EventBus(None),
         rate_hz=1000.0,
         clock=clock,  # type: ignore[arg-type]
     )
+    loop.reconnect_backoff_s = (0.01, 0.05)
+    return loop
+
+
+def wait_connected(loop: ControlLoop, timeout_s: float = 5.0) -> None:
+    """The reconnector runs on the wall clock, off the tick path: wait for it by condition."""
+    deadline = time.monotonic() + timeout_s
+    while not loop.step().connected:
+        assert time.monotonic() < deadline, "the supervisor did not reconnect"
+        time.sleep(0.005)
 
 
 def test_step_advances_the_stage_by_one_period() -> None:
@@ -110,6 +120,7 @@ def test_exception_in_a_tick_faults_halts_and_refuses_motion(
     t_faulted = snap.t_s
     assert loop.advance(0.01).t_s == t_faulted  # a faulted loop no longer drives the stage
     stage.fail_with = None
+    wait_connected(loop)
     loop.reset("test")
     snap = loop.advance(0.01)
     assert snap.fault is None
@@ -169,7 +180,8 @@ def test_thread_paces_ticks_to_the_wall_clock_and_stops_cleanly() -> None:
     assert snap.tick + snap.stats.overruns == pytest.approx(elapsed * 1000, rel=0.2)
     assert snap.t_s == pytest.approx(elapsed, rel=0.2)
     assert snap.stats.window > 0
-    assert stage.halts >= 1  # the stage is left holding at shutdown
+    with pytest.raises(NotConnectedError):  # closed, holding its targets
+        stage.exchange(None, 0.001)
 
 
 def test_wait_on_the_wall_clock_uses_the_thread() -> None:
@@ -195,7 +207,7 @@ class UnpluggedStage(SimStage):
         return super().connect()
 
 
-def test_starts_disconnected_refuses_with_503_then_reconnects_on_reset() -> None:
+def test_starts_disconnected_refuses_with_503_reconnects_by_itself_then_resets() -> None:
     stage = UnpluggedStage()
     loop = make_loop(stage)
     snap = loop.step()
@@ -205,6 +217,10 @@ def test_starts_disconnected_refuses_with_503_then_reconnects_on_reset() -> None
         loop.request_move(POSE, "test")
     assert info.value.status_code == 503
     stage.plugged = True
+    wait_connected(loop)
+    assert loop.snapshot().halted  # back, but halted until an operator resets
+    with pytest.raises(FaultError):
+        loop.request_move(POSE, "test")
     loop.reset("test")
     snap = loop.advance(0.01)
     assert snap.connected
