@@ -12,9 +12,10 @@ import contextlib
 import logging
 import math
 import os
-import sys
-from collections.abc import AsyncIterator
+import time
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -35,22 +36,18 @@ from server.api import motion, runs, state, ws
 from server.api.convert import StateEncoder, violation_out
 from server.api.docs import install_docs
 from server.events import EventBus
-from server.loop import ControlLoop
-from server.runs import RunManager
+from server.limits import BodyLimit, brief_errors
 from server.scene import start_scene
 from server.security import TokenMiddleware, authorized, ensure_token
 from server.settings import VERSION, Settings
-from server.stages import LimitError, StageError, make_stage
+from server.stage_link import RemoteRuns, StageLink
+from server.stage_service import StageService
+from server.stages import LimitError, StageError
 from server.store import Store
-from sim.controller import Controller, ControllerConfig
-from sim.kinematics import StageKinematics
 
 log = logging.getLogger(__name__)
 
-# The loop thread must get the GIL back within a fraction of its 1 ms period; Python's
-# default switch interval (5 ms) would let a busy request handler hold it far longer.
-_SWITCH_INTERVAL_S = 0.0005
-_EVENT_LOOP_NICE = -10
+_STAGE_WAIT_S = 15.0  # how long a starting web process waits for the stage process
 
 
 def web_dir() -> Path | None:
@@ -64,61 +61,63 @@ def web_dir() -> Path | None:
     return None
 
 
-def build_loop(settings: Settings, bus: EventBus) -> ControlLoop:
-    """The stage backend and the controller around it, joined by a control loop."""
-    stage = make_stage(settings)
-    config = ControllerConfig(stroke=stage.info.stroke, rate_hz=settings.loop_hz)
-    controller = Controller(config)
-    kinematics = StageKinematics.from_jacobian(config.jacobian)
-    return ControlLoop(
-        stage,
-        controller,
-        kinematics,
-        bus,
-        rate_hz=settings.loop_hz,
-        clock=settings.clock,
-        realtime=settings.realtime,
-    )
+@dataclass
+class _Parts:
+    """What the lifespan started, to stop in reverse."""
+
+    stop: list[Callable[[], None]]
 
 
-def _favour_event_loop() -> None:
-    """Raise this (the event loop's) thread's priority above ordinary processes.
+def _embedded(app: FastAPI, settings: Settings, parts: _Parts) -> None:
+    """The stage service inside this process: tests and experiments on a virtual clock."""
+    service = StageService(settings)
+    app.state.store, app.state.bus = service.store, service.bus
+    app.state.loop, app.state.runs = service.loop, service.runs
+    app.state.processes = lambda: {"stage": service.process_info(), "web": {"pid": os.getpid()}}
+    service.start()
+    parts.stop.append(service.stop)
 
-    The loop thread is SCHED_FIFO, but it must take the interpreter lock from whichever
-    thread holds it, usually this one; on a busy machine a holder preempted by other
-    processes would keep the loop waiting for milliseconds (priority inversion).
-    """
-    try:
-        os.setpriority(os.PRIO_PROCESS, 0, _EVENT_LOOP_NICE)  # Linux: this thread only
-    except (AttributeError, OSError) as exc:
-        log.info("event loop keeps its priority (%s)", exc)
+
+def _linked(app: FastAPI, settings: Settings, ipc_dir: Path, parts: _Parts) -> StageLink:
+    """The stage process's loop through the link; this process only reads the store."""
+    store = Store(settings.data_dir, writer=False)
+    bus = EventBus(None)
+    link = StageLink(ipc_dir, bus, stream_hz=max(100.0, settings.ws_hz))
+    app.state.store, app.state.bus = store, bus
+    app.state.loop, app.state.runs = link, RemoteRuns(link)
+
+    def processes() -> dict[str, Any]:
+        stage = dict(link.process) if link.down_reason is None else None
+        if stage is not None:
+            stage["uptime_s"] = time.time() - float(stage["started_s"])
+            stage["ticks"] = link.snapshot().tick
+        return {"stage": stage, "web": {"pid": os.getpid()}}
+
+    app.state.processes = processes
+    link.start()
+    parts.stop += [store.close, link.stop]
+    return link
 
 
 @asynccontextmanager
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     settings: Settings = app.state.settings
-    store = Store(settings.data_dir)
-    bus = EventBus(store)
-    bus.start()
-    loop = build_loop(settings, bus)
-    run_manager = RunManager(loop, store, bus)
+    parts = _Parts([])
+    if settings.ipc_dir is None:
+        _embedded(app, settings, parts)
+    else:
+        link = _linked(app, settings, settings.ipc_dir, parts)
+        if not await asyncio.to_thread(link.wait_ready, _STAGE_WAIT_S):
+            log.error("no stage process after %.0f s: %s", _STAGE_WAIT_S, link.down_reason)
     encoder = StateEncoder()
-    broadcaster = ws.Broadcaster(loop, bus, encoder, settings.ws_hz)
-    app.state.store, app.state.bus, app.state.loop = store, bus, loop
-    app.state.runs, app.state.state_encoder = run_manager, encoder
-    app.state.broadcaster = broadcaster
-    previous_switch = sys.getswitchinterval()
-    if settings.clock == "wall":
-        sys.setswitchinterval(_SWITCH_INTERVAL_S)
-    if settings.realtime and settings.clock == "wall":
-        _favour_event_loop()
-    loop.start()
+    broadcaster = ws.Broadcaster(app.state.loop, app.state.bus, encoder, settings.ws_hz)
+    app.state.state_encoder, app.state.broadcaster = encoder, broadcaster
     stream = asyncio.create_task(broadcaster.run(), name="ws-broadcast")
-    bus.publish("server_start", "server", stage=settings.stage, loop_hz=settings.loop_hz)
     app.state.scene = None  # until the 3D view starts: a failed start still shuts down below
     try:
         # --- 3D view: server/scene.py ---
-        app.state.scene = start_scene(loop, settings) if settings.view3d else None
+        if settings.view3d and (settings.ipc_dir is None or app.state.loop.down_reason is None):
+            app.state.scene = start_scene(app.state.loop, settings)
         # --- end 3D view ---
         yield
     finally:
@@ -126,16 +125,12 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if app.state.scene is not None:
             app.state.scene.stop()
         # --- end 3D view (stop) ---
-        run_manager.stop()
         stream.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await stream
-        loop.stop()
-        bus.publish("server_stop", "server")
-        bus.stop()
-        store.close()
-        sys.setswitchinterval(previous_switch)
-        log.info("shut down: stage halted, loop joined, store closed")
+        for stop in reversed(parts.stop):
+            stop()
+        log.info("web side shut down")
 
 
 async def _stage_error(request: Request, exc: Exception) -> JSONResponse:
@@ -164,7 +159,8 @@ def _finite(value: Any) -> Any:
 async def _invalid(request: Request, exc: Exception) -> JSONResponse:
     """422 with pydantic's reasons, safe for the non-finite numbers it refused."""
     assert isinstance(exc, RequestValidationError)
-    return JSONResponse({"detail": _finite(jsonable_encoder(exc.errors()))}, status_code=422)
+    errors = brief_errors(list(exc.errors()))
+    return JSONResponse({"detail": _finite(jsonable_encoder(errors))}, status_code=422)
 
 
 async def _http_error(request: Request, exc: Exception) -> Response:
@@ -229,6 +225,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(viser_proxy.build_router(lambda c: authorized(c, settings.token_value())))
     # --- end 3D view proxy ---
     app.add_middleware(TokenMiddleware, token=settings.token_value())
+    app.add_middleware(BodyLimit)  # outermost: nothing reads an oversized body
     page = web_dir()
     if page is not None:  # after every API route: the static mount catches all paths
         app.router.routes.append(

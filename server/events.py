@@ -76,6 +76,11 @@ class EventBus:
             self._pending.put(event)
         return event
 
+    def inject(self, event: Event) -> None:
+        """Take an event published elsewhere (the stage process) as it is, seq and all."""
+        with self._lock:
+            self._ring.append(event)
+
     @property
     def last_seq(self) -> int:
         with self._lock:

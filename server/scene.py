@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import viser
 
-from server.loop import ControlLoop
+from server.loop_api import LoopApi
 from server.settings import Settings
 from server.snapshot import StateSnapshot
 from server.stages import StageError
@@ -77,7 +77,7 @@ class StageScene:
 
     def __init__(
         self,
-        loop: ControlLoop,
+        loop: LoopApi,
         *,
         workspace_xy_um: Callable[[float], FloatArray],
         stroke_um: tuple[float, float],
@@ -136,6 +136,8 @@ class StageScene:
         while not self._stop.wait(self._period_s):
             try:
                 self.render()
+            except StageError:  # the stage process is away: keep the last frame
+                continue
             except Exception:  # a bad frame must not kill the view; the next one retries
                 log.exception("3D scene frame failed")
 
@@ -376,8 +378,8 @@ class StageScene:
         )
 
 
-def start_scene(loop: ControlLoop, settings: Settings) -> StageScene:
-    """The scene of the app's loop (``server.loop.ControlLoop``), started on loopback.
+def start_scene(loop: LoopApi, settings: Settings) -> StageScene:
+    """The scene of the app's loop (``server.loop_api.LoopApi``), started on loopback.
 
     The workspace outline uses the loop's kinematics and the stage's stroke, exactly as
     ``GET /api/workspace`` does; clicks start at the γ where the x-y section is widest.

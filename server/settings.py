@@ -12,10 +12,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, SecretStr
+from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
-
-StageKind = Literal["sim"]
 
 try:
     VERSION = metadata.version("microstage-console")
@@ -31,7 +29,7 @@ class Settings(BaseSettings):
 
     host: str = Field("127.0.0.1", min_length=1, description="bind address")
     port: int = Field(8000, ge=1, le=65535)
-    stage: StageKind = Field("sim", description="stage backend")
+    stage: str = Field("sim", description="stage backend: a module of server/stages/")
     data_dir: Path = Field(Path("data"), description="directory of the SQLite store")
     loop_hz: float = Field(1000.0, gt=0, le=10_000, description="outer control-loop rate")
     ws_hz: float = Field(30.0, gt=0, le=200, description="websocket snapshot rate")
@@ -43,6 +41,24 @@ class Settings(BaseSettings):
     realtime: bool = Field(True, description="run the loop thread SCHED_FIFO when permitted")
     view3d: bool = Field(True, description="start the viser 3D scene")
     viser_port: int = Field(8090, ge=1, le=65535, description="loopback port of viser")
+    gcs_address: str | None = Field(None, description="HOST:PORT of a PI GCS 2.0 controller")
+    gcs_probe_channels: tuple[int, int, int] = Field(
+        (4, 5, 6), description="controller input channels of eddy-current probes 1-3"
+    )
+    gcs_timeout_s: float = Field(2.0, gt=0, le=30, description="GCS answer timeout")
+    ipc_dir: Path | None = Field(
+        None, description="where the stage process listens; None runs the loop in-process"
+    )
+    start_halted: bool = Field(False, description="come up halted (a restarted stage process)")
+
+    @field_validator("stage")
+    @classmethod
+    def _known_stage(cls, name: str) -> str:
+        from server.stages import available
+
+        if name not in available():
+            raise ValueError(f"unknown stage {name!r}; available: {', '.join(available())}")
+        return name
 
     @property
     def loopback(self) -> bool:

@@ -73,7 +73,7 @@ class RunRecord:
 class Store:
     """Runs, points and the event log in one SQLite file."""
 
-    def __init__(self, data_dir: Path) -> None:
+    def __init__(self, data_dir: Path, writer: bool = True) -> None:
         data_dir.mkdir(parents=True, exist_ok=True)
         self.path = data_dir / DB_NAME
         self._lock = threading.Lock()
@@ -83,6 +83,8 @@ class Store:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=NORMAL")
         self._db.executescript(_SCHEMA)
+        if not writer:  # a reader (the web process) must not judge the writer's runs
+            return
         n = self._exec(
             "UPDATE runs SET status='interrupted', message='the server stopped during the run'"
             " WHERE status='running'"

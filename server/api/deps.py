@@ -12,16 +12,15 @@ from fastapi import Depends
 from starlette.requests import HTTPConnection
 
 from server.api.convert import StateEncoder
-from server.loop import ControlLoop
-from server.runs import RunManager
+from server.loop_api import LoopApi, RunsApi
 from server.settings import Settings
 from server.store import Store
 
 _MAX_CLIENT = 64
 
 
-async def get_loop(conn: HTTPConnection) -> ControlLoop:
-    loop: ControlLoop = conn.app.state.loop
+async def get_loop(conn: HTTPConnection) -> LoopApi:
+    loop: LoopApi = conn.app.state.loop
     return loop
 
 
@@ -30,8 +29,8 @@ async def get_store(conn: HTTPConnection) -> Store:
     return store
 
 
-async def get_runs(conn: HTTPConnection) -> RunManager:
-    runs: RunManager = conn.app.state.runs
+async def get_runs(conn: HTTPConnection) -> RunsApi:
+    runs: RunsApi = conn.app.state.runs
     return runs
 
 
@@ -52,9 +51,9 @@ async def client_name(conn: HTTPConnection) -> str:
     return f"rest:{named}@{peer}" if named else f"rest:{peer}"
 
 
-LoopDep = Annotated[ControlLoop, Depends(get_loop)]
+LoopDep = Annotated[LoopApi, Depends(get_loop)]
 StoreDep = Annotated[Store, Depends(get_store)]
-RunsDep = Annotated[RunManager, Depends(get_runs)]
+RunsDep = Annotated[RunsApi, Depends(get_runs)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 EncoderDep = Annotated[StateEncoder, Depends(get_encoder)]
 ClientDep = Annotated[str, Depends(client_name)]

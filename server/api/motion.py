@@ -24,7 +24,7 @@ from server.api.schemas import (
     PoseIn,
     StateOut,
 )
-from server.loop import ControlLoop
+from server.loop_api import LoopApi
 from sim.types import Pose
 
 router = APIRouter(prefix="/api", tags=["motion"])
@@ -38,9 +38,7 @@ _WAIT: dict[int | str, dict[str, Any]] = {
 }
 
 
-async def _moved(
-    loop: ControlLoop, pose: Pose, move_id: int, wait: bool, timeout_s: float
-) -> MoveOut:
+async def _moved(loop: LoopApi, pose: Pose, move_id: int, wait: bool, timeout_s: float) -> MoveOut:
     state = None
     if wait:
         snap = await run_in_threadpool(loop.wait_on_target, move_id, timeout_s)

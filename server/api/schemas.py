@@ -133,13 +133,31 @@ class StateOut(BaseModel):
     loop_stats: LoopStatsOut
 
 
+class StageProcessOut(BaseModel):
+    pid: int
+    uptime_s: float
+    ticks: int
+
+
+class WebProcessOut(BaseModel):
+    pid: int
+
+
+class ProcessesOut(BaseModel):
+    stage: StageProcessOut | None = Field(description="None while the stage process is away")
+    web: WebProcessOut
+
+
 class HealthOut(BaseModel):
     status: Literal["ok", "fault", "halted", "disconnected"]
-    stage: str
+    reason: str | None = Field(None, description="why not ok: the fault or the lost link")
+    stage: str | None = Field(description="the backend's kind: sim, gcs, ...")
+    identity: str = Field("", description="the device's identity, e.g. a controller's *IDN?")
     version: str
     loop_running: bool
     clock: Literal["wall", "virtual"]
-    t_s: float
+    t_s: float | None
+    processes: ProcessesOut
 
 
 class ViolationOut(BaseModel):

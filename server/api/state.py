@@ -4,21 +4,29 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Request
 from fastapi.responses import Response
 
 from server.api.deps import EncoderDep, LoopDep
 from server.api.schemas import MAX_URAD, HealthOut, StateOut, WorkspaceOut
 from server.settings import VERSION
+from server.stages import NotConnectedError
 from sim.workspace import extremes, section_xy_um
 
 router = APIRouter(prefix="/api", tags=["state"])
 
 
 @router.get("/health", response_model=HealthOut)
-async def health(loop: LoopDep) -> HealthOut:
-    """Whether the process, the loop and the stage are well."""
-    s = loop.snapshot()
+async def health(request: Request, loop: LoopDep) -> HealthOut:
+    """Whether both processes, the loop and the stage are well, and why not."""
+    processes = request.app.state.processes()
+    try:
+        s = loop.snapshot()
+    except NotConnectedError as exc:  # the stage process is away: say why
+        return HealthOut(
+            status="disconnected", reason=str(exc), stage=None, version=VERSION,
+            loop_running=False, clock=loop.clock, t_s=None, processes=processes,
+        )  # fmt: skip
     status = (
         "disconnected"
         if not s.connected
@@ -28,13 +36,17 @@ async def health(loop: LoopDep) -> HealthOut:
         if s.halted
         else "ok"
     )
+    info = loop.stage.info
     return HealthOut(
         status=status,
-        stage=loop.stage.info.kind,
+        reason=s.fault if status in ("disconnected", "fault") else None,
+        stage=info.kind,
+        identity=info.identity,
         version=VERSION,
         loop_running=loop.running,
         clock=loop.clock,
         t_s=s.t_s,
+        processes=processes,
     )
 
 

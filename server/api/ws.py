@@ -20,7 +20,8 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from server.api.convert import StateEncoder
 from server.events import Event, EventBus
-from server.loop import ControlLoop
+from server.loop_api import LoopApi
+from server.stages import NotConnectedError
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +71,7 @@ class StreamClient:
 class Broadcaster:
     """Encodes the snapshot once per period and offers it to every client."""
 
-    def __init__(self, loop: ControlLoop, bus: EventBus, encoder: StateEncoder, hz: float) -> None:
+    def __init__(self, loop: LoopApi, bus: EventBus, encoder: StateEncoder, hz: float) -> None:
         self._loop = loop
         self._bus = bus
         self._encoder = encoder
@@ -79,7 +80,11 @@ class Broadcaster:
         self.clients: set[StreamClient] = set()
 
     def current_state(self) -> str:
-        return _state_message(self._encoder.encode(self._loop.snapshot()))
+        """The state message, or a ``stage_down`` message saying why there is none."""
+        try:
+            return _state_message(self._encoder.encode(self._loop.snapshot()))
+        except NotConnectedError as exc:
+            return json.dumps({"type": "stage_down", "data": {"reason": str(exc)}})
 
     def tick(self) -> None:
         events = self._bus.since(self._seq)

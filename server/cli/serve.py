@@ -1,4 +1,7 @@
-"""``microstage serve``: run the console's backend (one uvicorn worker) and print its URL."""
+"""``microstage serve``: the console as two supervised processes (stage and web); prints its URL.
+
+``--single-process`` keeps the old layout (the loop in the web process), for debugging.
+"""
 
 from __future__ import annotations
 
@@ -12,25 +15,34 @@ from typing import Any
 import uvicorn
 from pydantic import ValidationError
 
+from server.limits import uvicorn_limits
 from server.security import ensure_token, url_with_token
 from server.settings import Settings, unknown_environment
+from server.stages import available
+from server.supervisor import Supervisor
 
 NAME = "serve"
-HELP = "serve the console (REST API, websocket, page) on the simulated stage"
+HELP = "serve the console (stage process + web process: REST API, websocket, page)"
 
-_FLAGS = ("host", "port", "stage", "data_dir", "loop_hz", "ws_hz", "seed", "clock")
+_FLAGS = ("host", "port", "stage", "data_dir", "loop_hz", "ws_hz", "seed", "clock", "gcs_address")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--host", help="bind address (default 127.0.0.1; others need a token)")
     parser.add_argument("--port", type=int, help="TCP port (default 8000)")
-    parser.add_argument("--stage", choices=["sim"], help="stage backend (default sim)")
+    parser.add_argument("--stage", choices=available(), help="stage backend (default sim)")
+    parser.add_argument(
+        "--gcs-address", help="HOST:PORT of the PI GCS 2.0 controller (--stage gcs)"
+    )
     parser.add_argument("--data-dir", type=Path, help="directory of the SQLite store (./data)")
     parser.add_argument("--loop-hz", type=float, help="outer control-loop rate (default 1000)")
     parser.add_argument("--ws-hz", type=float, help="websocket snapshot rate (default 30)")
     parser.add_argument("--seed", type=int, help="noise seed of the simulated stage")
     parser.add_argument("--clock", choices=["wall", "virtual"], help=argparse.SUPPRESS)
     parser.add_argument("--no-3d", action="store_true", help="do not start the viser 3D scene")
+    parser.add_argument(
+        "--single-process", action="store_true", help="run the loop inside the web process"
+    )
 
 
 def settings_from(args: argparse.Namespace) -> Settings:
@@ -51,9 +63,6 @@ def main(args: argparse.Namespace) -> int:
     except (ValidationError, ValueError) as exc:
         print(f"microstage serve: invalid settings:\n{exc}", file=sys.stderr)
         return 2
-    from server.app import create_app
-
-    app = create_app(settings)
     url = url_with_token(settings)
     print(f"microstage console on the {settings.stage} stage: open {url}", flush=True)
     print(f"  API docs {url.split('?')[0]}docs   data in {settings.data_dir.resolve()}", flush=True)
@@ -61,5 +70,12 @@ def main(args: argparse.Namespace) -> int:
         remote = url.replace("127.0.0.1", socket.gethostname(), 1)
         print(f"  from other machines: {remote}", flush=True)
         print("  bound beyond loopback: every request must carry the token", flush=True)
-    uvicorn.run(app, host=settings.host, port=settings.port, workers=1, log_level="info")
-    return 0
+    if args.single_process or settings.clock == "virtual":
+        from server.app import create_app
+
+        app = create_app(settings)
+        uvicorn.run(
+            app, host=settings.host, port=settings.port, log_level="info", **uvicorn_limits()
+        )
+        return 0
+    return Supervisor(settings).run()

@@ -130,7 +130,7 @@ def test_signal_shuts_down_cleanly(tmp_path: Path, sig: signal.Signals) -> None:
         out, _ = proc.communicate(timeout=15)
         # uvicorn re-raises the signal after its orderly shutdown, as a process should.
         assert proc.returncode in (0, -sig), out
-    assert "shut down: stage halted, loop joined, store closed" in out
+    assert "shut down: both processes stopped, the device holds its targets" in out
     store = Store(tmp_path)
     kinds = [e["kind"] for e in store.events()]
     assert kinds[:2] == ["server_stop", "move"]  # the event log was flushed before closing

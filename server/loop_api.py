@@ -1,0 +1,72 @@
+"""What the web side calls on the control loop, wherever the loop runs.
+
+``server.loop.ControlLoop`` (in this process, on a virtual clock in tests) and
+``server.stage_link.StageLink`` (the stage process, across ``server.ipc``) both provide it,
+so routes, the websocket fan-out and the 3D view never know which one they have.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Protocol
+
+from server.runs import RunParams
+from server.snapshot import ClockName, StateSnapshot
+from server.stages import StageInfo
+from sim.controller import LoopMode
+from sim.kinematics import StageKinematics
+from sim.types import Pose
+from sim.workspace import Reachability
+
+
+class HasInfo(Protocol):
+    @property
+    def info(self) -> StageInfo: ...
+
+
+class LoopApi(Protocol):
+    @property
+    def stage(self) -> HasInfo: ...
+
+    @property
+    def kinematics(self) -> StageKinematics: ...
+
+    @property
+    def running(self) -> bool: ...
+
+    @property
+    def clock(self) -> ClockName: ...
+
+    @property
+    def rate_hz(self) -> float: ...
+
+    def snapshot(self) -> StateSnapshot: ...
+
+    def check(self, pose: Pose) -> Reachability: ...
+
+    def request_move(self, pose: Pose, source: str) -> int: ...
+
+    def request_jog(self, axis: str, step: float, source: str) -> tuple[Pose, int]: ...
+
+    def set_mode(self, mode: LoopMode, source: str) -> None: ...
+
+    def halt(self, source: str) -> None: ...
+
+    def reset(self, source: str) -> None: ...
+
+    def wait_on_target(self, move_id: int, timeout_s: float) -> StateSnapshot: ...
+
+    def wait_until(self, predicate: Callable[[StateSnapshot], bool], timeout_s: float) -> bool: ...
+
+
+class RunsApi(Protocol):
+    """Run sequencing (``server.runs.RunManager``, or the stage process's through the link)."""
+
+    @property
+    def active_id(self) -> int | None: ...
+
+    def start(self, params: RunParams, source: str) -> int: ...
+
+    def cancel(self, run_id: int, source: str) -> bool: ...
+
+    def stop(self, timeout_s: float = 5.0) -> None: ...

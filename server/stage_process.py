@@ -1,0 +1,215 @@
+"""The stage process: the control loop and everything that must keep its deadlines.
+
+It serves the web process over ``server.ipc`` (commands, the snapshot stream, halts) and
+does nothing else: no HTTP, no JSON schemas, no 3D view share its interpreter lock with
+the loop. Run as ``python -m server.stage_process`` by ``microstage serve``'s supervisor,
+with its settings in the environment (``MICROSTAGE_*``, ``MICROSTAGE_IPC_DIR`` set).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import signal
+import socket
+import sys
+import threading
+from collections.abc import Callable
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from server import ipc
+from server.runs import RunParams
+from server.settings import Settings
+from server.stage_service import StageService
+from server.stages import StageError
+from sim.types import Pose
+
+log = logging.getLogger(__name__)
+
+_MAX_STREAM_HZ = 500.0
+Handler = Callable[[dict[str, Any]], Any]
+
+
+class StageServer:
+    """Serves one StageService on the two Unix sockets of ``ipc_dir``."""
+
+    def __init__(self, service: StageService, ipc_dir: Path) -> None:
+        self.service = service
+        self.ipc_dir = ipc_dir
+        self._stop = threading.Event()
+        self._sockets: list[socket.socket] = []
+        loop, runs = service.loop, service.runs
+        self._handlers: dict[str, Handler] = {
+            "hello": lambda a: self.hello(),
+            "process": lambda a: service.process_info(),
+            "snapshot": lambda a: ipc.snapshot_to_wire(loop.snapshot()),
+            "move": lambda a: loop.request_move(Pose(*a["pose"]), a["source"]),
+            "jog": lambda a: loop.request_jog(a["axis"], float(a["step"]), a["source"]),
+            "set_mode": lambda a: loop.set_mode(a["mode"], a["source"]),
+            "reset": lambda a: loop.reset(a["source"]),
+            "halt": lambda a: loop.halt(a["source"]),
+            "wait_on_target": lambda a: ipc.snapshot_to_wire(
+                loop.wait_on_target(int(a["move_id"]), float(a["timeout_s"]))
+            ),
+            "run_start": lambda a: runs.start(RunParams(**a["params"]), a["source"]),
+            "run_cancel": lambda a: runs.cancel(int(a["run_id"]), a["source"]),
+            "run_active": lambda a: runs.active_id,
+        }
+
+    def hello(self) -> dict[str, Any]:
+        """What the web process needs once: who this is, the stage, the kinematics."""
+        loop, info = self.service.loop, self.service.loop.stage.info
+        kin = loop.kinematics
+        return {
+            "process": self.service.process_info(),
+            "info": {**asdict(info), "stroke": asdict(info.stroke)},
+            "kinematics": {"jacobian": kin.jacobian.tolist(), "probes": asdict(kin.probes)},
+            "rate_hz": loop.rate_hz,
+            "clock": loop.clock,
+        }
+
+    # --- sockets ------------------------------------------------------------------------
+
+    def _listen(self, name: str) -> socket.socket:
+        path = self.ipc_dir / name
+        path.unlink(missing_ok=True)  # a stale socket of a killed predecessor
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        sock.bind(str(path))
+        os.chmod(path, 0o600)
+        sock.listen(64)
+        self._sockets.append(sock)
+        return sock
+
+    def start(self) -> None:
+        self.ipc_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
+        halt_sock = self._listen(ipc.HALT_SOCKET)
+        command_sock = self._listen(ipc.COMMAND_SOCKET)
+        threading.Thread(
+            target=self._serve_halts, args=(halt_sock,), name="halt", daemon=True
+        ).start()
+        threading.Thread(
+            target=self._accept, args=(command_sock,), name="ipc-accept", daemon=True
+        ).start()
+
+    def close(self) -> None:
+        self._stop.set()
+        for sock in self._sockets:
+            sock.close()
+
+    def _serve_halts(self, listener: socket.socket) -> None:
+        """One halt per byte, answered at once: this thread does nothing else."""
+        while not self._stop.is_set():
+            try:
+                conn, _ = listener.accept()
+            except OSError:
+                return
+            threading.Thread(target=self._halt_conn, args=(conn,), daemon=True).start()
+
+    def _halt_conn(self, conn: socket.socket) -> None:
+        """Lines of ``H<source>``: each halts the loop, then is acknowledged with one byte."""
+        with conn, conn.makefile("rb") as lines, contextlib.suppress(OSError):
+            for line in lines:
+                if not line.startswith(ipc.HALT_BYTE):
+                    return
+                source = line[1:].strip().decode("utf-8", "replace") or "web"
+                try:
+                    self.service.loop.halt(source)
+                finally:
+                    conn.sendall(ipc.HALT_ACK)
+
+    def _accept(self, listener: socket.socket) -> None:
+        while not self._stop.is_set():
+            try:
+                conn, _ = listener.accept()
+            except OSError:
+                return
+            threading.Thread(target=self._serve, args=(conn,), name="ipc-conn", daemon=True).start()
+
+    def _serve(self, conn: socket.socket) -> None:
+        with conn:
+            try:
+                while True:
+                    request = ipc.receive(conn)
+                    if request.get("op") == "subscribe":
+                        self._stream(conn, float(request.get("hz", 100.0)))
+                        return
+                    ipc.send(conn, self._reply(request))
+            except (ConnectionError, OSError):
+                return  # the web process went away; the loop goes on
+
+    def _reply(self, request: dict[str, Any]) -> dict[str, Any]:
+        handler = self._handlers.get(str(request.get("op")))
+        if handler is None:
+            return {"ok": False, "error": {"type": "ValueError", "message": "unknown op"}}
+        try:
+            return {"ok": True, "result": _plain(handler(request.get("args", {})))}
+        except (ValueError, TypeError, KeyError) as exc:
+            return {"ok": False, "error": ipc.error_to_wire(ValueError(str(exc)))}
+        except Exception as exc:
+            if not isinstance(exc, StageError):
+                log.exception("command %r failed", request.get("op"))
+            return {"ok": False, "error": ipc.error_to_wire(exc)}
+
+    def _stream(self, conn: socket.socket, hz: float) -> None:
+        """Snapshots at ``hz`` and every new event, until the subscriber leaves."""
+        period = 1.0 / min(max(hz, 1.0), _MAX_STREAM_HZ)
+        loop, bus = self.service.loop, self.service.bus
+        seq = bus.last_seq
+        last_tick = -1
+        while not self._stop.wait(period):
+            events = bus.since(seq)
+            if events:
+                seq = events[-1].seq
+            snap = loop.snapshot()
+            if snap.tick == last_tick and not events:
+                continue  # a halted virtual clock, or nothing new: send nothing
+            last_tick = snap.tick
+            ipc.send(
+                conn,
+                {
+                    "type": "state",
+                    "snapshot": ipc.snapshot_to_wire(snap),
+                    "events": [e.as_dict() for e in events],
+                },
+            )
+
+
+def _plain(value: Any) -> Any:
+    """Results as JSON: named tuples become lists, everything else is already plain."""
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+def main() -> int:
+    logging.basicConfig(
+        level=logging.INFO,
+        format="%(asctime)s %(levelname)s stage[%(process)d] %(name)s: %(message)s",
+    )
+    settings = Settings()
+    if settings.ipc_dir is None:
+        print("stage process: MICROSTAGE_IPC_DIR is not set", file=sys.stderr)
+        return 2
+    service = StageService(settings)
+    server = StageServer(service, settings.ipc_dir)
+    done = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: done.set())
+    parent = os.getppid()
+    server.start()
+    service.start()
+    log.info("stage process up: %s stage at %.0f Hz", settings.stage, service.loop.rate_hz)
+    while not done.wait(1.0):
+        if os.getppid() != parent:  # the supervisor died without telling us: do not linger
+            log.warning("supervisor gone; stopping")
+            break
+    server.close()
+    service.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
