@@ -1,4 +1,5 @@
-"""``microstage experiment random-points|calibrate|step``: JSON shapes, text, bad flags."""
+"""``microstage experiment random-points|step``: JSON shapes, text, bad flags (calibrate:
+``test_cli_calibrate.py``)."""
 
 from __future__ import annotations
 
@@ -49,19 +50,6 @@ def test_random_points_text_sits_beside_table3(capsys: pytest.CaptureFixture[str
     assert "0.11" in text  # the paper's closed-loop γ beside ours
 
 
-def test_calibrate_json_shape(capsys: pytest.CaptureFixture[str]) -> None:
-    out = _json(capsys, "calibrate", "--n", "2", "--step-um", "2", "--readings", "5")
-    assert set(out) == {"jacobian", "stderr", "paper_jacobian", "open_loop_mean_abs_error"}
-    for key in ("jacobian", "stderr", "paper_jacobian"):
-        assert len(out[key]) == 3
-        assert all(len(row) == 3 for row in out[key])
-    errs = out["open_loop_mean_abs_error"]
-    assert set(errs) == {"theoretical", "paper_experimental", "identified"}
-    assert all(set(e) == POSE_KEYS for e in errs.values())
-    # eq. 3 is the uncalibrated theory: an order of magnitude worse than eq. 5.
-    assert errs["theoretical"]["gamma_urad"] > 10 * errs["paper_experimental"]["gamma_urad"]
-
-
 def test_step_json_and_plot(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     png = tmp_path / "step.png"
     out = _json(
@@ -93,7 +81,6 @@ def test_step_text_pose_step(capsys: pytest.CaptureFixture[str]) -> None:
         (["step", "--pzt", "2", "--um", "1", "--x-um", "1"], "not both"),
         (["step", "--gamma-urad", "-900"], "unreachable"),
         (["random-points", "--n", "0"], "--n must be at least 1"),
-        (["calibrate", "--step-um", "0"], "--step-um"),
     ],
 )
 def test_bad_flags_exit_2_with_one_line(
