@@ -6,5 +6,6 @@ EXPERIMENT_MODULES: tuple[str, ...] = (
     "server.cli.experiments.sweep",
     "server.cli.experiments.random_points",
     "server.cli.experiments.calibrate",
+    "server.cli.experiments.ablation",
     "server.cli.experiments.step",
 )
