@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal, Protocol
 
@@ -28,6 +29,7 @@ from sim.types import FloatArray, Pose
 from sim.workspace import Reachability, StrokeRange
 from sim.workspace import check as _check_box
 
+Triple = tuple[float, float, float]
 ModelKind = Literal["linear", "quadratic"]
 MODEL_KINDS: tuple[ModelKind, ...] = ("linear", "quadratic")
 MODEL_VERSION = 1
@@ -110,6 +112,25 @@ def _hessian(quadratic: FloatArray) -> FloatArray:
     return h
 
 
+def _mat_vec(m: tuple[tuple[float, ...], ...], v: Triple) -> Triple:
+    return (
+        m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2],
+        m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2],
+        m[2][0] * v[0] + m[2][1] * v[1] + m[2][2] * v[2],
+    )
+
+
+def _solve3(m: list[Triple], b: list[float]) -> Triple:
+    """m x = b by Cramer's rule (3x3; m is the non-singular Jacobian of a folded-free map)."""
+    (a, bb, c), (d, e, f), (g, h, i) = m
+    co = (e * i - f * h, f * g - d * i, d * h - e * g)  # cofactors of the first row
+    det = a * co[0] + bb * co[1] + c * co[2]
+    x = (b[0] * co[0] + bb * (b[2] * f - b[1] * i) + c * (b[1] * h - b[2] * e)) / det
+    y = (a * (b[1] * i - b[2] * f) + b[0] * co[1] + c * (b[2] * d - b[1] * g)) / det
+    z = (a * (b[2] * e - b[1] * h) + bb * (b[1] * g - b[2] * d) + b[0] * co[2]) / det
+    return (x, y, z)
+
+
 @dataclass(frozen=True)
 class QuadraticModel:
     """Second-order map pose = A l + C (l ⊗ l), valid (one-to-one) over ``box``.
@@ -128,8 +149,11 @@ class QuadraticModel:
     linear: FloatArray
     quadratic: FloatArray
     box: StrokeRange
-    hessian: FloatArray = field(init=False, repr=False)
-    _linear_inverse: FloatArray = field(init=False, repr=False)
+    hessian: FloatArray = field(init=False, repr=False, compare=False)
+    _linear_inverse: FloatArray = field(init=False, repr=False, compare=False)
+    # The same parameters as plain floats for the scalar one-pose path (inverse_point).
+    _rows: tuple[tuple[float, ...], ...] = field(init=False, repr=False, compare=False)
+    _inv_rows: tuple[tuple[float, ...], ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         a = _matrix(self.linear, (3, 3), "linear")
@@ -144,6 +168,10 @@ class QuadraticModel:
         ):
             value.setflags(write=False)
             object.__setattr__(self, name, value)
+        rows = tuple(tuple(float(v) for v in np.r_[a[k], c[k]]) for k in range(3))
+        object.__setattr__(self, "_rows", rows)
+        inv_rows = tuple(tuple(float(v) for v in r) for r in self._linear_inverse)
+        object.__setattr__(self, "_inv_rows", inv_rows)
         fold = self.fold()
         if not fold < MAX_FOLD:
             raise ValueError(
@@ -182,6 +210,8 @@ class QuadraticModel:
         iteration does not converge, which happens only far outside the fitted box.
         """
         p = _vectors(pose, "pose")
+        if p.shape == (3,):
+            return np.array(self.inverse_point((float(p[0]), float(p[1]), float(p[2]))))
         ext = p @ self._linear_inverse.T
         tol = _NEWTON_RTOL * (1.0 + np.abs(p))
         for _ in range(_NEWTON_MAX_ITER):
@@ -191,6 +221,38 @@ class QuadraticModel:
             step = np.linalg.solve(self.jacobian_at(ext), r[..., None])[..., 0]
             ext = ext - step
             if not np.all(np.isfinite(ext)):
+                break
+        raise ValueError("quadratic inverse did not converge: pose far outside the model's box")
+
+    def inverse_point(self, pose: Triple, guess: Triple | None = None) -> Triple:
+        """``inverse`` of one pose in scalar Python, warm-started from ``guess`` (e.g. the
+        last tick's extensions): the per-tick path, several times faster than numpy at 3x3.
+        """
+        px, py, pg = (float(v) for v in pose)
+        if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pg)):
+            raise ValueError("pose must be finite")
+        l1, l2, l3 = guess if guess is not None else _mat_vec(self._inv_rows, (px, py, pg))
+        tol = [_NEWTON_RTOL * (1.0 + abs(v)) for v in (px, py, pg)]
+        target = (px, py, pg)
+        for _ in range(_NEWTON_MAX_ITER):
+            r, jac = [], []
+            for k, (a1, a2, a3, c11, c12, c13, c22, c23, c33) in enumerate(self._rows):
+                f = a1 * l1 + a2 * l2 + a3 * l3
+                f += c11 * l1 * l1 + c12 * l1 * l2 + c13 * l1 * l3
+                f += c22 * l2 * l2 + c23 * l2 * l3 + c33 * l3 * l3
+                r.append(f - target[k])
+                jac.append(
+                    (
+                        a1 + 2.0 * c11 * l1 + c12 * l2 + c13 * l3,
+                        a2 + c12 * l1 + 2.0 * c22 * l2 + c23 * l3,
+                        a3 + c13 * l1 + c23 * l2 + 2.0 * c33 * l3,
+                    )
+                )
+            if abs(r[0]) <= tol[0] and abs(r[1]) <= tol[1] and abs(r[2]) <= tol[2]:
+                return (l1, l2, l3)
+            d1, d2, d3 = _solve3(jac, r)
+            l1, l2, l3 = l1 - d1, l2 - d2, l3 - d3
+            if not (math.isfinite(l1) and math.isfinite(l2) and math.isfinite(l3)):
                 break
         raise ValueError("quadratic inverse did not converge: pose far outside the model's box")
 

@@ -18,11 +18,12 @@ from typing import Any
 import numpy as np
 
 from sim import paper
+from sim.controller import LoopMode
 from sim.experiments.random_points import DEFAULT_SETTLE_S, random_points
 from sim.plant import PlantParams
 from sim.types import POSE_FIELDS, FloatArray
 
-LOOPS = ("open", "closed")
+LOOPS: tuple[LoopMode, ...] = ("open", "closed")
 
 
 @dataclass(frozen=True)

@@ -173,3 +173,22 @@ def test_feed_forward_clips_to_the_stroke() -> None:
     t = feed_forward(QUAD, poses, BOX)
     assert_allclose(t[0], [1.0, 2.0, 3.0], atol=1e-10)
     assert t[1, 2] == 10.0
+
+
+def test_scalar_inverse_matches_the_vectorised_one_cold_and_warm() -> None:
+    l_um = np.random.default_rng(3).uniform(0, 10, (50, 3))
+    poses = QUAD.forward(l_um)
+    batch = QUAD.inverse(poses)
+    for pose, ref in zip(poses, batch, strict=True):
+        p = (float(pose[0]), float(pose[1]), float(pose[2]))
+        assert_allclose(QUAD.inverse_point(p), ref, atol=1e-11)
+        warm = (float(ref[0]) + 0.01, float(ref[1]) - 0.02, float(ref[2]) + 0.005)
+        assert_allclose(QUAD.inverse_point(p, warm), ref, atol=1e-11)
+    assert_allclose(QUAD.inverse(poses[0]), batch[0], atol=1e-11)  # one pose: scalar path
+
+
+def test_scalar_inverse_refuses_bad_and_far_away_poses() -> None:
+    with pytest.raises(ValueError, match="finite"):
+        QUAD.inverse_point((np.inf, 0.0, 0.0))
+    with pytest.raises(ValueError, match="did not converge"):
+        QUAD.inverse_point((1e9, -1e9, 1e12))

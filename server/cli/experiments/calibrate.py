@@ -101,7 +101,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _block(terms: list[str], coef: list[list[float]], se: list[list[float]]) -> list[str]:
-    lines = [f"{'':8}" + "".join(f"{t:>22}" for t in terms)]
+    lines = [f"{'':8}" + "".join(f"{t:>13}{'':10}" for t in terms)]
     for r, dof in enumerate(_ROWS):
         cells = "".join(f"  {c:11.4g} ± {s:<7.2g}" for c, s in zip(coef[r], se[r], strict=True))
         lines.append(f"{dof:8}{cells}")
