@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -38,7 +38,8 @@ from sim.workspace import StrokeRange
 
 IndexArray = NDArray[np.intp]
 EQ5 = LinearModel(paper.JACOBIAN_EXPERIMENTAL)
-DESIGNS = ("sweeps", "random")
+DesignName = Literal["sweeps", "random"]
+DESIGNS: tuple[DesignName, ...] = ("sweeps", "random")
 # A parameter is identified when its regressor, in units of the box (l/S, l_i l_j/S²),
 # spans at least this fraction of the best-spanned direction (singular value ratio).
 _MIN_RCOND = 1e-3

@@ -18,6 +18,7 @@ from sim import paper
 from sim.calibration import (
     EQ5,
     Calibration,
+    DesignName,
     calibrate,
     fit,
     holdout_points,
@@ -38,7 +39,6 @@ from sim.plant import PlantParams, SimulatedStage
 from sim.types import FloatArray, Pose
 from sim.workspace import StrokeRange
 
-DesignName = str
 CALIBRATION_SETTLE_S = 0.05  # the servo settles a 10 µm jump in ~20 ms
 READING_PERIOD_S = 0.001  # the DS1104 sampling the probes
 
