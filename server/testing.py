@@ -16,6 +16,8 @@ from contextlib import contextmanager
 import uvicorn
 from fastapi import FastAPI
 
+from server.limits import uvicorn_limits
+
 
 def free_port(host: str = "127.0.0.1") -> int:
     """A TCP port nobody listens on right now (the OS picks it)."""
@@ -31,7 +33,9 @@ def serve_in_thread(
 ) -> Iterator[str]:
     """Run ``app`` under uvicorn in a thread; yields its base URL, e.g. ``http://127.0.0.1:PORT``."""
     port = free_port(host) if port is None else port
-    config = uvicorn.Config(app, host=host, port=port, log_level="warning", lifespan="on")
+    config = uvicorn.Config(
+        app, host=host, port=port, log_level="warning", lifespan="on", **uvicorn_limits()
+    )
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, name="uvicorn", daemon=True)
     thread.start()
