@@ -50,6 +50,12 @@ async def health(request: Request, loop: LoopDep) -> HealthOut:
     )
 
 
+@router.get("/ping")
+async def ping() -> dict[str, bool]:
+    """The cheapest answer the console gives: this process is up (nothing else is read)."""
+    return {"ok": True}
+
+
 @router.get("/state", response_model=StateOut)
 async def state(loop: LoopDep, encoder: EncoderDep) -> Response:
     """The latest snapshot of the control loop."""
