@@ -42,6 +42,11 @@ class StrokeRange:
         return self.min_um + _CORNERS * (self.max_um - self.min_um)
 
 
+# Commandable extension per PZT: with eq. 5, 0…10 µm on all three gives γ = −765 µrad,
+# the paper's quoted workspace, and every point of Table II (γ down to −690 µrad).
+DEFAULT_STROKE = StrokeRange(0.0, 10.0)
+
+
 @dataclass(frozen=True)
 class Extremes:
     """Per-DOF extremes of the workspace: (min, max) pairs."""

@@ -56,23 +56,17 @@ class ClosedLoop:
         """Advance duration_s of simulated time (rounded to outer periods).
 
         ``fused`` runs all ticks in one compiled kernel (``sim.plant.fused``); the result
-        is the same as ticking step by step, only ~50 times faster.
+        is the same as ticking step by step, only ~100 times faster.
         """
         n = self._ticks(duration_s)
         if not fused:
             for _ in range(n):
                 self.tick()
             return self.readings
-        if n == 0:
-            return self.readings
-        flags = run_fused(self.stage, self.controller, n)
-        self.readings = self.stage.readings()
-        self.output = ControllerOutput(
-            targets_um=self.controller._targets,
-            on_target=bool(flags[:3].all()),
-            on_target_axes=(bool(flags[0]), bool(flags[1]), bool(flags[2])),
-            saturated=(bool(flags[3]), bool(flags[4]), bool(flags[5])),
-        )
+        out = run_fused(self.stage, self.controller, n)
+        if out is not None:
+            self.output = out
+            self.readings = self.stage.readings()
         return self.readings
 
     def record(self, duration_s: float) -> Trace:

@@ -3,7 +3,7 @@
 Everything numba compiles lives in this one file, because numba's cache checks only the
 file of the function it compiles: a caller in another file would keep a stale callee.
 ``servo_run`` (the 10 kHz plant), ``pose_scalar`` and ``tip_scalar`` (its outputs) and
-``loop_run`` (controller and plant fused, for ``sim.plant.fused``) are scalar loops,
+``loop_run`` (``sim.control_law`` and the plant fused, for ``sim.plant.fused``) are scalar loops,
 compiled with ``cache=True`` when numba is importable, else plain Python. Their numpy
 references are ``sim.plant.reference.servo_run_reference`` and
 ``sim.plant.mechanics.pose_from_lever``; tests hold each pair together.
@@ -11,7 +11,8 @@ references are ``sim.plant.reference.servo_run_reference`` and
 One servo period, in order (sample, compute, actuate: a one-period delay as on the DSP):
 1. the gauge reads the tip l = a u + b q plus its non-linearity ε(l) and noise;
 2. the PI servo sets the command voltage (voltage mode: the set voltage), with
-   conditional integration as anti-windup at the amplifier limits;
+   conditional integration as anti-windup at the amplifier limits, through a notch
+   filter (a biquad, as PI's 0x08000100) that keeps it from exciting the flexure modes;
 3. the amplifier slews towards it at its current limit and clips to its range;
 4. Prandtl–Ishlinskii play operators give the free extension u = d·H(V) (hysteresis);
 5. the mechanism advances exactly (zero-order hold) with u held over the period.
@@ -21,12 +22,15 @@ One servo period, in order (sample, compute, actuate: a one-period delay as on t
 
 from __future__ import annotations
 
+import hashlib
 import logging
 from collections.abc import Callable
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
+from sim import control_law
 from sim.types import FloatArray
 
 _log = logging.getLogger(__name__)
@@ -48,6 +52,11 @@ PARS = (
     "nl_3",
     "stroke_min_um",
     "stroke_span_um",
+    "notch_b0",
+    "notch_b1",
+    "notch_b2",
+    "notch_a1",
+    "notch_a2",
 )
 P = {name: i for i, name in enumerate(PARS)}
 
@@ -62,6 +71,7 @@ def _servo_run_scalar(
     volts: FloatArray,
     integ: FloatArray,
     play: FloatArray,
+    notch: FloatArray,
     gauge: FloatArray,
     ad: FloatArray,
     bd: FloatArray,
@@ -76,6 +86,7 @@ def _servo_run_scalar(
     kp, ki_ts, vmin, vmax, slew = pars[0], pars[1], pars[2], pars[3], pars[4]
     w_lin, w_play, d, a, b = pars[5], pars[6], pars[7], pars[8], pars[9]
     l0, span = pars[13], pars[14]
+    nb0, nb1, nb2, na1, na2 = pars[15], pars[16], pars[17], pars[18], pars[19]
     n_ops = thresholds_v.shape[0]
     u = np.empty(3)
     x_new = np.empty(6)
@@ -91,7 +102,11 @@ def _servo_run_scalar(
                 vc = trial + kp * err
                 if not ((vc > vmax and err > 0.0) or (vc < vmin and err < 0.0)):
                     integ[i] = trial
-                vc = min(max(integ[i] + kp * err, vmin), vmax)
+                pi = integ[i] + kp * err
+                vc = nb0 * pi + notch[i, 0]  # notch, direct form II transposed
+                notch[i, 0] = nb1 * pi - na1 * vc + notch[i, 1]
+                notch[i, 1] = nb2 * pi - na2 * vc
+                vc = min(max(vc, vmin), vmax)
             else:
                 vc = min(max(voltage_set_v[i], vmin), vmax)
             v = min(max(volts[i] + min(max(vc - volts[i], -slew), slew), vmin), vmax)  # 3.
@@ -156,113 +171,52 @@ def _pose_scalar(
     out[2] *= 1.0 - kappa * cross / (span * span)
 
 
-# --- the controller's arithmetic (``sim.controller.Controller.update``) on arrays ---
-# cst rows: integral, last error, in-tolerance time, targets. cfg: kp (0-2), ki (3-5),
-# tolerance (6-8), settle (9), stroke lo (10), hi (11), gate (12), saturation (13), hold (14).
-# flags: on target x, y, γ (0-2), saturated PZT1-3 (3-5).
+# --- the closed loop: the control law (``sim.control_law``, compiled here) and the plant ---
+_law_step = control_law.control_law_step
+# numba caches a function by its own file and bytecode only: the fused loop inlines the
+# control law from another file, so a digest of that file rides in its closure, and
+# numba's cache key (which hashes closure contents) changes with the law's source.
+_LAW_DIGEST = hashlib.sha256(Path(control_law.__file__).read_bytes()).hexdigest()
 
 
-def _ctrl_command(
-    gauge: FloatArray,
-    sensor: FloatArray,
-    closed: bool,
-    dt: float,
-    sp: FloatArray,
-    cst: FloatArray,
-    cfg: FloatArray,
-    jac: FloatArray,
-    err: FloatArray,
-    trial: FloatArray,
-    cmd: FloatArray,
-) -> None:
-    """Pose error, trial integral and commanded pose (integration gated on arrival)."""
-    serr = np.zeros(3)
-    for i in range(3):
-        for j in range(3):
-            serr[i] += jac[i, j] * (cst[3, j] - gauge[j])
-    arrived = True
-    for i in range(3):
-        arrived = arrived and abs(serr[i]) <= cfg[12] * cfg[6 + i]
-    ki_dt = dt if arrived else 0.0
-    for i in range(3):
-        if closed:
-            err[i] = sp[i] - sensor[i]
-            cst[1, i] = err[i]
-            trial[i] = cst[0, i] + cfg[3 + i] * ki_dt * err[i]
-            cmd[i] = sp[i] + cfg[i] * err[i] + trial[i]
-        else:
-            err[i] = serr[i]
-            trial[i] = cst[0, i]
-            cmd[i] = sp[i] + trial[i]
+def _make_loop_run(law_digest: str) -> Callable[..., None]:
+    def _loop_run_scalar(
+        n_ticks: int,
+        steps: int,
+        dt: float,
+        law: tuple[FloatArray, FloatArray, FloatArray],
+        sensor: FloatArray,
+        strain_noise: FloatArray,
+        sensor_noise: FloatArray,
+        plant: tuple[FloatArray, ...],
+        geo: tuple[FloatArray, FloatArray, FloatArray, FloatArray, float, float],
+    ) -> None:
+        """n_ticks outer periods: control law, then ``steps`` servo periods, then the probes
+        read the pose. law = (state, config, output) vectors of ``sim.control_law``;
+        plant = the arguments of ``servo_run`` from servo_on on, targets and noise left out."""
+        if len(law_digest) == 0:  # never: the digest is here for numba's cache key
+            return
+        st, cfg, out = law
+        servo_on, vset, x, volts, integ, play, notch, gauge, ad, bd, thresholds, pars = plant
+        skew, jg, hess, tinv, kappa, span = geo
+        pose = np.zeros(3)
+        targets = np.zeros(3)
+        for k in range(n_ticks):
+            _law_step(st, cfg, gauge, sensor, True, dt, out)
+            for i in range(3):
+                targets[i] = out[i]
+            _servo_run_scalar(
+                steps, targets, servo_on, vset, strain_noise[k * steps : (k + 1) * steps],
+                x, volts, integ, play, notch, gauge, ad, bd, thresholds, pars,
+            )  # fmt: skip
+            _pose_scalar(x[:3], skew, jg, hess, tinv, kappa, span, pose)
+            for i in range(3):
+                sensor[i] = pose[i] + sensor_noise[k, i]
+
+    return _loop_run_scalar
 
 
-def _ctrl_update(
-    gauge: FloatArray,
-    sensor: FloatArray,
-    closed: bool,
-    dt: float,
-    sp: FloatArray,
-    cst: FloatArray,
-    cfg: FloatArray,
-    jac: FloatArray,
-    jinv: FloatArray,
-    flags: FloatArray,
-) -> None:
-    """One controller update: targets into cst[3], flags; see the layout above."""
-    err, trial, cmd = np.zeros(3), np.zeros(3), np.zeros(3)
-    _ctrl_command(gauge, sensor, closed, dt, sp, cst, cfg, jac, err, trial, cmd)
-    any_sat = False
-    for i in range(3):
-        raw = jinv[i, 0] * cmd[0] + jinv[i, 1] * cmd[1] + jinv[i, 2] * cmd[2]
-        t = min(max(raw, cfg[10]), cfg[11])
-        cst[3, i] = t
-        sat = abs(t - raw) > cfg[13]
-        flags[3 + i] = 1.0 if sat else 0.0
-        any_sat = any_sat or sat
-    for i in range(3):
-        if closed and any_sat:  # back-calculation anti-windup
-            reach = jac[i, 0] * cst[3, 0] + jac[i, 1] * cst[3, 1] + jac[i, 2] * cst[3, 2]
-            cst[0, i] = reach - sp[i] - cfg[i] * err[i]
-        else:
-            cst[0, i] = trial[i]
-    for i in range(3):
-        settled = cst[2, i] >= cfg[9] - 1e-12
-        inside = abs(err[i]) <= cfg[6 + i] * (cfg[14] if settled else 1.0)
-        cst[2, i] = cst[2, i] + dt if inside else 0.0
-        flags[i] = 1.0 if inside and cst[2, i] >= cfg[9] - 1e-12 else 0.0
-
-
-def _loop_run_scalar(
-    n_ticks: int,
-    steps: int,
-    dt: float,
-    closed: bool,
-    ctrl: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray],
-    sensor: FloatArray,
-    strain_noise: FloatArray,
-    sensor_noise: FloatArray,
-    plant: tuple[FloatArray, ...],
-    geo: tuple[FloatArray, FloatArray, FloatArray, FloatArray, float, float],
-) -> None:
-    """n_ticks outer periods: controller update, then ``steps`` servo periods, then the
-    probes read the pose. ctrl = (sp, cst, cfg, jac, jinv, flags); plant = the arguments
-    of ``servo_run`` from servo_on on, targets and noise left out."""
-    sp, cst, cfg, jac, jinv, flags = ctrl
-    servo_on, vset, x, volts, integ, play, gauge, ad, bd, thresholds, pars = plant
-    skew, jg, hess, tinv, kappa, span = geo
-    pose = np.zeros(3)
-    targets = np.zeros(3)
-    for k in range(n_ticks):
-        _ctrl_update(gauge, sensor, closed, dt, sp, cst, cfg, jac, jinv, flags)
-        for i in range(3):
-            targets[i] = cst[3, i]
-        _servo_run_scalar(
-            steps, targets, servo_on, vset, strain_noise[k * steps : (k + 1) * steps],
-            x, volts, integ, play, gauge, ad, bd, thresholds, pars,
-        )  # fmt: skip
-        _pose_scalar(x[:3], skew, jg, hess, tinv, kappa, span, pose)
-        for i in range(3):
-            sensor[i] = pose[i] + sensor_noise[k, i]
+_loop_run_scalar = _make_loop_run(_LAW_DIGEST)
 
 
 def _compile() -> bool:
@@ -295,8 +249,7 @@ _SCALAR = (
     "_servo_run_scalar",
     "_tip_scalar",
     "_pose_scalar",
-    "_ctrl_command",
-    "_ctrl_update",
+    "_law_step",
     "_loop_run_scalar",
 )
 # Called from Python: compiled as functions of their own (and inlined nowhere).
@@ -306,3 +259,5 @@ servo_run: Callable[..., None] = globals()["_servo_run_scalar"]
 tip_scalar: Callable[..., None] = globals()["_tip_scalar"]
 pose_scalar: Callable[..., None] = globals()["_pose_scalar"]
 loop_run: Callable[..., None] = globals()["_loop_run_scalar"]
+# The control law as compiled into ``loop_run`` (tests hold it to the interpreted one).
+law_step: Callable[..., None] = globals()["_law_step"]

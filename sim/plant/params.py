@@ -13,13 +13,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim import paper
+from sim import filters, paper
 from sim.types import FloatArray
-from sim.workspace import StrokeRange
+from sim.workspace import DEFAULT_STROKE, StrokeRange
 
-# Commandable extension per PZT: with eq. 5, 0…10 µm on all three gives γ = −765 µrad,
-# the paper's quoted workspace, and every point of Table II (γ down to −690 µrad).
-DEFAULT_STROKE = StrokeRange(0.0, 10.0)
+__all__ = ["DEFAULT_STROKE", "PlantParams"]
 
 
 @dataclass(frozen=True)
@@ -43,8 +41,14 @@ class PlantParams:
     stack_capacitance_uf: float = 1.4  # AE0505D16 datasheet order of magnitude
     # --- strain gauge and the inner PI servo on it ---
     servo_rate_hz: float = 10_000.0
-    servo_kp_v_per_um: float = 2.0
-    servo_ki_v_per_um_s: float = 4_000.0
+    # Integral-only servo through a notch: a proportional term kicks the voltage at each
+    # new target and rings the ζ = 0.02 modes; with the notch on the modes the integral
+    # can be 2.5x higher (~150 Hz) and keep a gain margin of 2 (docs/simulation.md).
+    servo_kp_v_per_um: float = 0.0
+    servo_ki_v_per_um_s: float = 10_000.0
+    servo_notch_hz: float = 1400.0  # between the 1.27 and 1.43 kHz modes; 0 = no notch
+    servo_notch_zeta_zero: float = 0.1  # depth ζ_z/ζ_p = −20 dB
+    servo_notch_zeta_pole: float = 1.0  # wide: covers both modes and the hysteresis spread
     strain_noise_um: float = 0.002  # rms per sample, full-bridge conditioner
     # Gauge reading vs tip extension: a smooth curve orthogonal to a straight line over the
     # stroke (so eq. 5 stays the best fit), peak deviation ~2 % of stroke; per actuator.
@@ -85,6 +89,12 @@ class PlantParams:
             raise ValueError("require hysteresis_operators >= 1")
         if not 0.0 < self.damping_ratio < 1.0:
             raise ValueError("require 0 < damping_ratio < 1")
+        filters.notch(  # raises on a notch the servo rate cannot hold
+            self.servo_notch_hz,
+            self.servo_notch_zeta_zero,
+            self.servo_notch_zeta_pole,
+            self.servo_rate_hz,
+        )
         if min(self.sensor_noise) < 0 or self.strain_noise_um < 0:
             raise ValueError("noise levels must be >= 0")
         for name in ("jacobian", "stiffness_n_per_m"):
@@ -97,6 +107,16 @@ class PlantParams:
     @property
     def servo_period_s(self) -> float:
         return 1.0 / self.servo_rate_hz
+
+    @property
+    def servo_notch(self) -> filters.Biquad:
+        """The inner servo's notch as discrete biquad coefficients at the servo rate."""
+        return filters.notch(
+            self.servo_notch_hz,
+            self.servo_notch_zeta_zero,
+            self.servo_notch_zeta_pole,
+            self.servo_rate_hz,
+        )
 
     @property
     def slew_v_per_s(self) -> float:

@@ -33,6 +33,7 @@ def servo_run_reference(
     volts: FloatArray,
     integ: FloatArray,
     play: FloatArray,
+    notch: FloatArray,
     gauge: FloatArray,
     ad: FloatArray,
     bd: FloatArray,
@@ -54,7 +55,12 @@ def servo_run_reference(
         vc = trial + kp * err
         hold = ((vc > vmax) & (err > 0)) | ((vc < vmin) & (err < 0))
         integ[:] = np.where(on & ~hold, trial, integ)
-        vc = np.where(on, np.clip(integ + kp * err, vmin, vmax), np.clip(voltage_set_v, vmin, vmax))
+        pi = integ + kp * err
+        nb0, nb1, nb2, na1, na2 = pars[P["notch_b0"] : P["notch_a2"] + 1]
+        filtered = nb0 * pi + notch[:, 0]
+        notch[:, 0] = np.where(on, nb1 * pi - na1 * filtered + notch[:, 1], notch[:, 0])
+        notch[:, 1] = np.where(on, nb2 * pi - na2 * filtered, notch[:, 1])
+        vc = np.where(on, np.clip(filtered, vmin, vmax), np.clip(voltage_set_v, vmin, vmax))
         volts[:] = np.clip(volts + np.clip(vc - volts, -slew, slew), vmin, vmax)
         play[:] = np.maximum(
             volts[:, None] - thresholds_v, np.minimum(volts[:, None] + thresholds_v, play)

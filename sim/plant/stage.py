@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sim import filters
 from sim.plant import kernel
 from sim.plant.mechanics import Mechanism, build_mechanism
 from sim.plant.params import PlantParams
@@ -70,6 +71,7 @@ def _pack_pars(p: PlantParams, mech: Mechanism, thresholds_v: FloatArray) -> Flo
         "nl_3": p.input_nonlinearity[2],
         "stroke_min_um": p.stroke.min_um,
         "stroke_span_um": p.stroke.max_um - p.stroke.min_um,
+        **dict(zip(("notch_b0", "notch_b1", "notch_b2", "notch_a1", "notch_a2"), p.servo_notch)),
     }
     return np.array([values[name] for name in kernel.PARS], dtype=np.float64)
 
@@ -109,12 +111,12 @@ class SimulatedStage:
     def _warm_up(self) -> None:
         """Call each compiled kernel once on scratch state, so that loading (or compiling)
         them happens here and not in the first tick of a real-time loop."""
-        x, volts, integ, play, gauge = (
-            a.copy() for a in (self.x, self.volts, self.integ, self.play, self.gauge)
+        x, volts, integ, play, notch, gauge = (
+            a.copy() for a in (self.x, self.volts, self.integ, self.play, self.notch, self.gauge)
         )
         zeros = np.zeros(3)
         kernel.servo_run(
-            1, zeros, self.servo, zeros, np.zeros((1, 3)), x, volts, integ, play, gauge,
+            1, zeros, self.servo, zeros, np.zeros((1, 3)), x, volts, integ, play, notch, gauge,
             self._ad, self._bd, self.thresholds_v, self.pars,
         )  # fmt: skip
         self.true_pose_array()
@@ -127,6 +129,7 @@ class SimulatedStage:
         self.volts = np.zeros(3)
         self.integ = np.zeros(3)
         self.play = np.zeros((3, self.params.hysteresis_operators))
+        self.notch = np.zeros((3, 2))  # the servo notch's filter state per actuator
         self.gauge = np.zeros(3)
         self.servo = np.ones(3)
         self.voltage_set = np.zeros(3)
@@ -148,6 +151,7 @@ class SimulatedStage:
                 # Bumpless: the integrator starts at the voltage now applied.
                 err = self.targets[i] - self.gauge[i]
                 self.integ[i] = self.volts[i] - self.params.servo_kp_v_per_um * err
+                self.notch[i] = filters.steady_state(self.params.servo_notch, self.volts[i])
             elif not f and self.servo[i] > 0.5:
                 self.voltage_set[i] = self.volts[i]
             self.servo[i] = 1.0 if f else 0.0
@@ -188,13 +192,43 @@ class SimulatedStage:
             noise = self.params.strain_noise_um * self._rng_strain.standard_normal((n, 3))
             kernel.servo_run(
                 n, self.targets, self.servo, self.voltage_set, noise, self.x, self.volts,
-                self.integ, self.play, self.gauge, self._ad, self._bd, self.thresholds_v,
+                self.integ, self.play, self.notch, self.gauge, self._ad, self._bd, self.thresholds_v,
                 self.pars,
             )  # fmt: skip
             self._steps += n
             self.t_s = self._steps / self.servo_rate_hz
             self._sensor_noise = self._draw_sensor_noise()
         return self.readings()
+
+    def run_law(
+        self, law_state: FloatArray, law_config: FloatArray, out: FloatArray, dt_s: float, n: int
+    ) -> None:
+        """Run ``sim.control_law`` and the plant together for n outer periods of dt_s, in
+        one compiled call: ``law_state`` and ``out`` (float64 vectors of the law's layout)
+        are advanced in place. The noise comes from this stage's generators in the order
+        ``advance`` draws it, so a fused run equals n updates each followed by ``advance``."""
+        steps = self.steps_for(dt_s)
+        if n <= 0:
+            return
+        sensor = self.true_pose_array() + self._sensor_noise
+        strain_noise = self.params.strain_noise_um * self._rng_strain.standard_normal(
+            (n * steps, 3)
+        )
+        sensor_noise = np.asarray(self.params.sensor_noise) * self._rng_sensor.standard_normal(
+            (n, 3)
+        )
+        plant = (
+            self.servo, self.voltage_set, self.x, self.volts, self.integ, self.play,
+            self.notch, self.gauge, self._ad, self._bd, self.thresholds_v, self.pars,
+        )  # fmt: skip
+        kernel.loop_run(
+            n, steps, dt_s, (law_state, law_config, out), sensor, strain_noise, sensor_noise,
+            plant, self._geo,
+        )  # fmt: skip
+        self.targets = out[:3].copy()
+        self._steps += n * steps
+        self.t_s = self._steps / self.servo_rate_hz
+        self._sensor_noise = sensor_noise[-1].copy()
 
     # ----- outputs -----
     def true_tip_um(self) -> FloatArray:

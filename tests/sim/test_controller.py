@@ -26,15 +26,41 @@ def _run(stage: SimulatedStage, ctrl: Controller, t_s: float) -> list[bool]:
     return on
 
 
-def test_feed_forward_is_the_inverse_jacobian() -> None:
+def _settle(ctrl: Controller, strain: object, sensor: Pose | None, n: int = 20):  # type: ignore[no-untyped-def]
+    for _ in range(n):
+        out = ctrl.update(strain, sensor, 0.001)  # type: ignore[arg-type]
+    return out
+
+
+def test_feed_forward_is_the_inverse_jacobian_once_the_shaped_move_ends() -> None:
     ctrl = Controller()
     ctrl.set_setpoint(POSE)
-    out = ctrl.update((0.0, 0.0, 0.0), None, 0.001)
-    assert_allclose(out.targets_um, np.linalg.solve(paper.JACOBIAN_EXPERIMENTAL, POSE))
+    first = ctrl.update((0.0, 0.0, 0.0), None, 0.001)
+    final = np.linalg.solve(paper.JACOBIAN_EXPERIMENTAL, POSE)
+    assert np.all(np.abs(first.targets_um) < np.abs(final))  # shaped: not a jump
+    assert ctrl.moving
+    out = _settle(ctrl, (0.0, 0.0, 0.0), None)
+    assert not ctrl.moving
+    assert_allclose(out.targets_um, final)
+    assert_allclose(out.reference, POSE)
     other = Controller(ControllerConfig(jacobian=paper.JACOBIAN_THEORETICAL))
     other.set_setpoint(Pose(1.0, 1.0, -100.0))
-    out = other.update((0.0, 0.0, 0.0), None, 0.001)
+    out = _settle(other, (0.0, 0.0, 0.0), None)
     assert_allclose(paper.JACOBIAN_THEORETICAL @ out.targets_um, [1.0, 1.0, -100.0])
+
+
+def test_shaped_reference_is_smooth_and_within_its_limits() -> None:
+    cfg = ControllerConfig()
+    ctrl = Controller(cfg)
+    ctrl.set_setpoint(Pose(10.0, 0.0, -382.0))
+    refs = [np.array(ctrl.update((0.0, 0.0, 0.0), None, 1e-4).reference) for _ in range(100)]
+    act = np.linalg.solve(paper.JACOBIAN_EXPERIMENTAL, np.array(refs).T).T
+    vel = np.diff(act, axis=0) / 1e-4
+    assert np.max(np.abs(vel)) <= cfg.velocity_um_per_s * 1.01
+    assert np.max(np.abs(np.diff(vel, axis=0) / 1e-4)) <= cfg.accel_um_per_s2 * 1.05
+    assert_allclose(refs[-1], [10.0, 0.0, -382.0], atol=1e-9)
+    # monotonic along the straight path: no overshoot in the reference itself
+    assert np.all(np.diff(act[:, 0]) >= -1e-12)
 
 
 @pytest.mark.parametrize("mode", ["open", "closed"])
@@ -64,7 +90,7 @@ def test_closed_loop_beats_open_loop_in_every_dof() -> None:
 
 
 def test_switching_mode_does_not_jump_the_targets() -> None:
-    stage, ctrl = SimulatedStage(seed=4), Controller(ControllerConfig(kp=(0.2, 0.2, 0.2)))
+    stage, ctrl = SimulatedStage(seed=4), Controller(ControllerConfig(ki_per_s=400.0))
     ctrl.set_mode("closed")
     ctrl.set_setpoint(POSE)
     _run(stage, ctrl, 0.3)
@@ -73,12 +99,13 @@ def test_switching_mode_does_not_jump_the_targets() -> None:
     for mode in ("open", "closed"):
         ctrl.set_mode(mode)  # type: ignore[arg-type]
         after = ctrl.update(r.strain_um, r.sensor_pose, 0.001).targets_um
-        assert_allclose(after, before, atol=2e-3)  # one integration step, not a jump
+        assert_allclose(after, before, atol=5e-3)  # one easing step, not a jump
 
 
 def test_no_windup_at_the_stroke_limit() -> None:
-    """A sensor that lies (offset of −30 µrad) drives PZTs to their limit: the integral
-    must stay at what the clipped actuators deliver, so release is immediate."""
+    """A sensor that lies (offset of −30 µrad) drives PZTs to their limit: nothing
+    integrates the pose error, so the correction stays at the estimated model error however
+    long the saturation lasts, and the targets leave the limit as soon as the probes agree."""
     ctrl = Controller()
     ctrl.set_mode("closed")
     corner = Pose(*(paper.JACOBIAN_EXPERIMENTAL @ [9.99, 9.99, 9.99]))
@@ -90,10 +117,12 @@ def test_no_windup_at_the_stroke_limit() -> None:
     assert all(out.saturated)
     assert not out.on_target
     assert np.max(out.targets_um) == ctrl.config.stroke.max_um
-    # Correction never exceeds what the stroke allows (0.01 µm on each PZT ≈ 0.77 µrad).
-    assert abs(ctrl.correction.gamma_urad) < 1.0
-    out = ctrl.update(strain, corner, 0.001)  # truth again: out of saturation at once
+    # The correction is the (lying) model error, not a growing integral.
+    assert ctrl.correction.gamma_urad == pytest.approx(-30.0, abs=0.5)
+    for _ in range(300):  # truth again: the estimate relearns at its averaging time
+        out = ctrl.update(strain, corner, 0.001)
     assert not any(out.saturated)
+    assert abs(ctrl.correction.gamma_urad) < 0.1
 
 
 def test_unreachable_setpoint_is_refused_and_nothing_changes() -> None:
@@ -128,7 +157,7 @@ def test_reachable_setpoints_round_trip_through_the_feed_forward(
     pose = Pose(*(paper.JACOBIAN_EXPERIMENTAL @ [l1, l2, l3]))
     assert ctrl.check(pose).reachable
     ctrl.set_setpoint(pose)
-    out = ctrl.update((l1, l2, l3), None, 0.001)
+    out = _settle(ctrl, (l1, l2, l3), None)
     assert_allclose(out.targets_um, [l1, l2, l3], atol=1e-9)
     assert not any(out.saturated)
 
@@ -143,7 +172,7 @@ def test_targets_never_leave_the_stroke(x: float, y: float, g: float, offset: fl
     ctrl = Controller()
     ctrl.set_mode("closed")
     try:
-        ctrl.set_setpoint(Pose(x, y, g))
+        ctrl.set_setpoint(Pose(x, y, g))  # the whole straight path is inside the box too
     except UnreachableError:
         assert not ctrl.check(Pose(x, y, g)).reachable
         return

@@ -14,13 +14,15 @@ from sim.plant.mechanics import pose_from_lever
 
 
 def _state(stage: SimulatedStage) -> list[np.ndarray]:
-    return [a.copy() for a in (stage.x, stage.volts, stage.integ, stage.play, stage.gauge)]
+    return [
+        a.copy() for a in (stage.x, stage.volts, stage.integ, stage.play, stage.notch, stage.gauge)
+    ]
 
 
 def _run(fn, stage: SimulatedStage, state: list[np.ndarray], targets, on, vset, noise) -> None:  # type: ignore[no-untyped-def]
-    x, volts, integ, play, gauge = state
+    x, volts, integ, play, notch, gauge = state
     fn(len(noise), np.asarray(targets, float), np.asarray(on, float), np.asarray(vset, float),
-       noise, x, volts, integ, play, gauge, stage._ad, stage._bd, stage.thresholds_v,
+       noise, x, volts, integ, play, notch, gauge, stage._ad, stage._bd, stage.thresholds_v,
        stage.pars)  # fmt: skip
 
 

@@ -1,0 +1,194 @@
+"""The end-effector control law: one source for the server's tick and the compiled kernel.
+
+``control_law_step`` is plain Python over float sequences (no numba here): the server's
+``Controller.update`` calls it on Python lists, ``sim.plant.kernel`` compiles the very same
+function with ``numba.njit`` and calls it on float64 arrays. State, configuration and
+output are flat vectors whose layouts are the ``S_*``, ``C_*`` and ``O_*`` offsets below;
+``sim.controller`` owns the state and builds the configuration.
+
+One update at the outer rate, per DOF (x µm, y µm, γ µrad):
+
+1. **Shaped reference** r(t): a quintic from the present reference (position, velocity,
+   acceleration) to the setpoint with zero velocity and acceleration at the end, so the
+   jerk is bounded (``plan_move``, done when the setpoint changes).
+2. **Model error estimate** ê of (probe pose − J·gauge), the error of the Jacobian
+   feed-forward at the present point: a scalar Kalman filter. Its process noise grows
+   with the stage's motion (the model error is a function of the position), and so does
+   its reading noise: while the stage moves, gauge and probes disagree by the flexure's
+   dynamic deflection and their sampling skew. So it keeps the last point's error during
+   a move, learns the new one as soon as the stage stops, and then averages the probes.
+3. **Correction** c → −ê at ``ki_per_s`` (closed loop); held in open loop. Nothing
+   integrates the pose error itself, so nothing winds up when an actuator saturates.
+4. **Feed-forward** targets = clip(J⁻¹ (r + c)) (Figure 6's inverse Jacobian).
+5. **On target** per DOF (as GCS's ONT?): the move has finished, |setpoint − p̂| is within
+   the tolerance (GCS 0x07000900) for the settling window (0x07000901), with p̂ = J·gauge
+   (+ ê in closed loop, a complementary estimate: gauge-fast, probe-accurate) and, in
+   closed loop, ê known to a third of the tolerance.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import MutableSequence, Sequence
+
+# --- configuration vector (built by ``sim.controller.ControllerConfig.law_vector``) ---
+C_J = 0  # 9: Jacobian, row-major (x, y, γ rows; PZT1..3 columns)
+C_JINV = 9  # 9: its inverse
+C_LO, C_HI = 18, 19  # stroke, µm
+C_TOL = 20  # 3: on-target tolerance (µm, µm, µrad)
+C_WINDOW = 23  # settling window, s
+C_R = 24  # 3: variance of one probe reading
+C_Q = 27  # 3: process-noise floor of the model error per update
+C_DRIFT = 30  # (model error per unit of motion)²
+C_KI = 31  # rate of the correction, 1/s
+C_BLUR = 32  # (reading error per unit of motion in one update)²
+N_CONFIG = 33
+# --- state vector (owned by ``sim.controller.Controller``) ---
+S_P0 = 0  # 3: reference at the start of the move
+S_V0 = 3  # 3: its velocity (per s)
+S_A0 = 6  # 3: half its acceleration
+S_C3, S_C4, S_C5 = 9, 12, 15  # 3 each: the quintic's higher coefficients
+S_GOAL = 18  # 3: the setpoint
+S_T = 21  # duration of the move, s
+S_TAU = 22  # time since the move started, s
+S_EST = 23  # 3: model error estimate ê
+S_VAR = 26  # 3: its variance
+S_CORR = 29  # 3: correction c
+S_PREV = 32  # 3: J·gauge at the previous update
+S_WIN = 35  # 3: time inside the tolerance
+S_CLOSED = 38  # 1.0 with the end-effector loop closed
+N_STATE = 39
+# --- output vector ---
+O_TARGETS = 0  # 3: actuator targets, µm
+O_REF = 3  # 3: shaped reference pose
+O_POSE = 6  # 3: filtered pose estimate p̂
+O_ONT = 9  # 3: on target (1.0 / 0.0)
+O_SAT = 12  # 3: target clipped at the stroke
+O_CORR = 15  # 3: correction c
+N_OUT = 18
+
+VAR_UNKNOWN = 1e6  # variance of an estimate with no reading yet (µm², µrad²)
+_SAT_UM = 1e-9  # clipping by less is rounding at a limit one asked for
+_EPS_S = 1e-12
+
+
+def control_law_step(
+    st: MutableSequence[float],
+    cfg: Sequence[float],
+    strain_um: Sequence[float],
+    sensor_pose: Sequence[float],
+    has_sensor: bool,
+    dt_s: float,
+    out: MutableSequence[float],
+) -> None:
+    """One update of dt_s (s): ``st`` and ``out`` in place; see the module docstring.
+
+    One function on purpose (longer than the house's 40 lines): numba compiles it as it
+    stands, and the interpreter pays for every call in the server's 1 kHz tick.
+    """
+    t = st[S_TAU] + dt_s
+    st[S_TAU] = t
+    dur = st[S_T]
+    s = min(t, dur)
+    moving = t < dur - _EPS_S
+    closed = st[S_CLOSED] > 0.5 and has_sensor
+    alpha = min(1.0, cfg[C_KI] * dt_s)
+    g0, g1, g2 = strain_um[0], strain_um[1], strain_um[2]
+    for i in range(3):
+        r = st[S_P0 + i] + s * (
+            st[S_V0 + i]
+            + s * (st[S_A0 + i] + s * (st[S_C3 + i] + s * (st[S_C4 + i] + s * st[S_C5 + i])))
+        )
+        m = cfg[C_J + 3 * i] * g0 + cfg[C_J + 3 * i + 1] * g1 + cfg[C_J + 3 * i + 2] * g2
+        moved = m - st[S_PREV + i]
+        st[S_PREV + i] = m
+        var = st[S_VAR + i] + cfg[C_Q + i] + cfg[C_DRIFT] * moved * moved
+        est = st[S_EST + i]
+        if has_sensor:  # Kalman update of the model error with this probe reading
+            k = var / (var + cfg[C_R + i] + cfg[C_BLUR] * moved * moved)
+            est += k * (sensor_pose[i] - m - est)
+            var *= 1.0 - k
+            st[S_EST + i] = est
+        st[S_VAR + i] = var
+        c = st[S_CORR + i]
+        if closed:
+            c -= alpha * (est + c)
+            st[S_CORR + i] = c
+        pose = m + est if closed else m
+        tol = cfg[C_TOL + i]
+        inside = (not moving) and abs(st[S_GOAL + i] - pose) <= tol
+        if closed:
+            inside = inside and 9.0 * var <= tol * tol
+        win = st[S_WIN + i] + dt_s if inside else 0.0
+        st[S_WIN + i] = win
+        out[O_ONT + i] = 1.0 if inside and win >= cfg[C_WINDOW] - _EPS_S else 0.0
+        out[O_REF + i] = r
+        out[O_POSE + i] = pose
+        out[O_CORR + i] = c
+    c0 = out[O_REF] + out[O_CORR]
+    c1 = out[O_REF + 1] + out[O_CORR + 1]
+    c2 = out[O_REF + 2] + out[O_CORR + 2]
+    lo, hi = cfg[C_LO], cfg[C_HI]
+    for i in range(3):
+        raw = cfg[C_JINV + 3 * i] * c0 + cfg[C_JINV + 3 * i + 1] * c1 + cfg[C_JINV + 3 * i + 2] * c2
+        target = min(max(raw, lo), hi)
+        out[O_TARGETS + i] = target
+        out[O_SAT + i] = 1.0 if abs(target - raw) > _SAT_UM else 0.0
+
+
+def reference_state(st: Sequence[float], i: int) -> tuple[float, float, float]:
+    """Position, velocity and acceleration of DOF i's shaped reference now."""
+    s = min(st[S_TAU], st[S_T])
+    a0, v0, p0 = st[S_A0 + i], st[S_V0 + i], st[S_P0 + i]
+    c3, c4, c5 = st[S_C3 + i], st[S_C4 + i], st[S_C5 + i]
+    pos = p0 + s * (v0 + s * (a0 + s * (c3 + s * (c4 + s * c5))))
+    vel = v0 + s * (2 * a0 + s * (3 * c3 + s * (4 * c4 + s * 5 * c5)))
+    acc = 2 * a0 + s * (6 * c3 + s * (12 * c4 + s * 20 * c5))
+    return pos, vel, acc
+
+
+def move_duration_s(
+    distance_um: float, t_min_s: float, v_max: float, a_max: float, j_max: float
+) -> float:
+    """Duration of a rest-to-rest quintic over distance_um (an actuator's) within the
+    limits: its peaks are 1.875 D/T (velocity), 5.774 D/T² (acceleration), 60 D/T³ (jerk)."""
+    d = abs(distance_um)
+    return max(t_min_s, 1.875 * d / v_max, math.sqrt(5.7735 * d / a_max), (60.0 * d / j_max) ** (1 / 3))
+
+
+def plan_move(
+    st: MutableSequence[float], goal: Sequence[float], duration_s: float, offset: Sequence[float]
+) -> None:
+    """Start a move to ``goal`` over duration_s from the present reference plus ``offset``
+    (which the caller takes out of the correction, so the command does not jump).
+
+    The quintic p0 + v0 s + a0 s²/2 + c3 s³ + c4 s⁴ + c5 s⁵ meets (p, v, a) now and
+    (goal, 0, 0) at T: the standard boundary-value solution for c3, c4, c5.
+    """
+    now = [reference_state(st, i) for i in range(3)]
+    T = duration_s
+    for i in range(3):
+        p, v, a = now[i]
+        p += offset[i]
+        d = goal[i] - p
+        st[S_P0 + i], st[S_V0 + i], st[S_A0 + i] = p, v, 0.5 * a
+        if T <= 0.0:  # a jump: the reference is the goal at once
+            st[S_P0 + i], st[S_V0 + i], st[S_A0 + i] = goal[i], 0.0, 0.0
+            st[S_C3 + i] = st[S_C4 + i] = st[S_C5 + i] = 0.0
+        else:
+            st[S_C3 + i] = (20 * d - 12 * v * T - 3 * a * T * T) / (2 * T**3)
+            st[S_C4 + i] = (-30 * d + 16 * v * T + 3 * a * T * T) / (2 * T**4)
+            st[S_C5 + i] = (12 * d - 6 * v * T - a * T * T) / (2 * T**5)
+        st[S_GOAL + i] = goal[i]
+        st[S_WIN + i] = 0.0
+    st[S_T] = max(T, 0.0)
+    st[S_TAU] = 0.0
+
+
+def initial_state(pose: Sequence[float]) -> list[float]:
+    """A controller at rest at ``pose``, open loop, model error not yet seen."""
+    st = [0.0] * N_STATE
+    for i in range(3):
+        st[S_P0 + i] = st[S_GOAL + i] = float(pose[i])
+        st[S_VAR + i] = VAR_UNKNOWN
+    return st
