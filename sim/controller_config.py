@@ -93,7 +93,7 @@ class ControllerConfig:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
-        for name in ("rate_hz", "velocity_um_per_s", "accel_um_per_s2", "jerk_um_per_s3"):
+        for name in ("rate_hz", "ki_per_s", "velocity_um_per_s", "accel_um_per_s2", "jerk_um_per_s3"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"require {name} > 0")
         if self.estimator_tau_s < 1.0 / self.rate_hz:
