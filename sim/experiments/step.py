@@ -1,13 +1,18 @@
 """Step response of the stage: a PZT step or a pose step, end-effector open and closed loop.
 
-The stage starts at rest; at t = 0 the controller gets the new setpoint, and the run is
-recorded tick by tick (1 kHz). Settling time and overshoot are taken on the true pose
-against its final value (mean of the last 10 %), with a band of 2 % of the step or the
-controller's on-target tolerance, whichever is larger; the final error is against the
-desired pose, which in open loop holds the Jacobian's error.
+The stage starts at rest (or held at ``start``); at t = 0 the controller gets the new
+setpoint, and the run is recorded every servo period (10 kHz: the flexure modes show,
+not aliased by the 1 kHz outer rate). Settling time is taken on the true pose against its
+final value (mean of the last 10 %), with a band of 2 % of the commanded step or the
+controller's on-target tolerance, whichever is larger; overshoot is the excursion past
+the final value as a percentage of the commanded step, for the DOFs commanded to move
+by more than their tolerance (0 for the others); the final error is against the desired
+pose, which in open loop holds the Jacobian's error.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -22,6 +27,7 @@ from sim.types import POSE_FIELDS, FloatArray, Pose
 
 _BAND_FRACTION = 0.02
 _MIN_STEP = 1e-9
+_PRESETTLE_S = 0.3
 
 
 def pzt_step_pose(pzt: int, um: float, config: ControllerConfig | None = None) -> Pose:
@@ -48,16 +54,15 @@ def _metrics(trace: Trace, start: FloatArray, desired: Pose, tol: Sequence[float
     final = y[-tail:].mean(axis=0)
     settling, overshoot = [], []
     for k in range(3):
-        step = final[k] - start[k]
-        if abs(step) < _MIN_STEP:
-            settling.append(0.0)
-            overshoot.append(0.0)
-            continue
+        step = desired[k] - start[k]
         band = max(_BAND_FRACTION * abs(step), tol[k])
         outside = np.nonzero(np.abs(y[:, k] - final[k]) > band)[0]
         settling.append(float(trace.t_s[outside[-1]]) if len(outside) else 0.0)
-        peak = np.max((y[:, k] - start[k]) / step)
-        overshoot.append(float(max(0.0, peak - 1.0) * 100.0))
+        if abs(step) <= max(tol[k], _MIN_STEP):
+            overshoot.append(0.0)
+            continue
+        past = np.max(np.sign(step) * (y[:, k] - final[k]))
+        overshoot.append(float(max(0.0, past) / abs(step) * 100.0))
     off = np.nonzero(trace.on_target < 0.5)[0]
     if len(off) == 0:
         ont: float | None = 0.0
@@ -87,16 +92,23 @@ def step_run(
     seed: int = 1,
     params: PlantParams | None = None,
     config: ControllerConfig | None = None,
+    start: Pose | None = None,
 ) -> StepRun:
-    """Record the response from rest to ``desired`` in one loop mode."""
+    """Record the response from rest (or from ``start``, settled for 0.3 s in the same
+    mode) to ``desired`` in one loop mode."""
     stage = SimulatedStage(params, seed=seed)
     ctrl = Controller(config)
     ctrl.set_mode(mode)
     loop = ClosedLoop(stage, ctrl)
-    start = np.array(stage.readings().true_pose)
+    if start is not None:
+        ctrl.set_setpoint(start)
+        loop.run(_PRESETTLE_S)
+    t0 = stage.t_s
+    origin = np.array(start if start is not None else stage.readings().true_pose)
     ctrl.set_setpoint(desired)
-    trace = loop.record(duration_s)
-    return StepRun(mode, trace, _metrics(trace, start, desired, ctrl.config.tolerance))
+    recorded = loop.record(duration_s, per_servo_period=True)
+    trace = dataclasses.replace(recorded, t_s=recorded.t_s - t0)  # time from the step
+    return StepRun(mode, trace, _metrics(trace, origin, desired, ctrl.config.tolerance))
 
 
 @dataclass(frozen=True)
@@ -106,10 +118,12 @@ class StepResult:
     um: float | None
     duration_s: float
     runs: tuple[StepRun, ...]
+    start: Pose | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "desired": _pose(self.desired),
+            "start": None if self.start is None else _pose(self.start),
             "pzt": self.pzt,
             "um": self.um,
             "duration_s": self.duration_s,
@@ -144,9 +158,11 @@ def step(
     seed: int = 1,
     pzt: int | None = None,
     um: float | None = None,
+    start: Pose | None = None,
+    config: ControllerConfig | None = None,
 ) -> StepResult:
     """The step response in each loop mode (pzt/um only label a PZT step)."""
     if not (np.isfinite(duration_s) and duration_s > 0):
         raise ValueError("require duration_s > 0")
-    runs = tuple(step_run(desired, m, duration_s, seed) for m in loops)
-    return StepResult(desired, pzt, um, duration_s, runs)
+    runs = tuple(step_run(desired, m, duration_s, seed, None, config, start) for m in loops)
+    return StepResult(desired, pzt, um, duration_s, runs, start)

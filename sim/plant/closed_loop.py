@@ -69,17 +69,25 @@ class ClosedLoop:
             self.readings = self.stage.readings()
         return self.readings
 
-    def record(self, duration_s: float) -> Trace:
-        """Advance duration_s and keep every tick's readings."""
+    def record(self, duration_s: float, per_servo_period: bool = False) -> Trace:
+        """Advance duration_s and keep every tick's readings; with ``per_servo_period``, a
+        row per servo period (the controller still updates once per tick), so the flexure
+        modes show instead of being aliased by the outer rate."""
         n = self._ticks(duration_s)
-        t = np.empty(n)
-        rows = np.empty((4, n, 3))
-        ont = np.empty(n)
-        for k in range(n):
-            r = self.tick()
-            assert self.output is not None
+        sub = self.stage.steps_for(self.dt_s) if per_servo_period else 1
+        period = self.dt_s / sub
+        t = np.empty(n * sub)
+        rows = np.empty((4, n * sub, 3))
+        ont = np.empty(n * sub)
+        for k in range(n * sub):
+            if k % sub == 0:
+                r = self.readings
+                self.output = self.controller.update(r.strain_um, r.sensor_pose, self.dt_s)
+            out = self.output
+            assert out is not None
+            r = self.readings = self.stage.advance(out.targets_um, period)
             t[k] = r.t_s
             rows[0, k], rows[1, k] = r.true_pose, r.sensor_pose
-            rows[2, k], rows[3, k] = r.strain_um, self.output.targets_um
-            ont[k] = 1.0 if self.output.on_target else 0.0
+            rows[2, k], rows[3, k] = r.strain_um, out.targets_um
+            ont[k] = 1.0 if out.on_target else 0.0
         return Trace(t, rows[0], rows[1], rows[2], rows[3], ont)

@@ -156,4 +156,7 @@ def test_unstable_or_invalid_sets_are_refused(change: dict[str, float], match: s
 
 
 def test_default_set_is_stable_with_margin() -> None:
-    assert ControllerConfig().closed_loop_radius() < 0.9
+    # The slowest pole is the estimator averaging at rest (1 − T/τ = 0.96) seen through
+    # a 50 % Jacobian mismatch; the correction's own pole is 1 − ki T = 0.7.
+    assert ControllerConfig().closed_loop_radius() < 0.99
+    assert ControllerConfig(mismatch_ratio=0.0, estimator_tau_s=0.002).closed_loop_radius() < 0.75

@@ -26,6 +26,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--x-um", type=float, help="pose step: x, µm")
     parser.add_argument("--y-um", type=float, help="pose step: y, µm")
     parser.add_argument("--gamma-urad", type=float, help="pose step: γ, µrad")
+    parser.add_argument(
+        "--from", dest="start", type=float, nargs=3, metavar=("X_UM", "Y_UM", "GAMMA_URAD"),
+        help="start settled at this pose instead of rest",
+    )  # fmt: skip
     parser.add_argument("--loop", choices=tuple(_LOOPS), default="both", help="default both")
     parser.add_argument("--duration-s", type=float, default=0.3, help="recorded time, s")
     parser.add_argument("--seed", type=int, default=1, help="noise seed (default 1)")
@@ -50,7 +54,10 @@ def _desired(args: argparse.Namespace) -> Pose:
 def run(args: argparse.Namespace) -> dict[str, Any]:
     if not 0 < args.duration_s <= 10:
         raise ValueError("--duration-s must be in (0, 10]")
-    result = step(_desired(args), _LOOPS[args.loop], args.duration_s, args.seed, args.pzt, args.um)
+    start = None if args.start is None else Pose(*args.start)
+    result = step(
+        _desired(args), _LOOPS[args.loop], args.duration_s, args.seed, args.pzt, args.um, start
+    )
     out = result.to_dict()
     if args.plot:
         out["plot"] = str(plot_step(out, args.plot))
@@ -60,8 +67,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 def render(result: dict[str, Any]) -> str:
     d = result["desired"]
     what = f"PZT{result['pzt']} to {result['um']:g} µm, " if result["pzt"] is not None else ""
+    s = result.get("start")
+    origin = "rest" if s is None else f"({s['x_um']:g}, {s['y_um']:g}, {s['gamma_urad']:g})"
     lines = [
-        f"Step from rest: {what}desired x {d['x_um']:.3f} µm, y {d['y_um']:.3f} µm, "
+        f"Step from {origin}: {what}desired x {d['x_um']:.3f} µm, y {d['y_um']:.3f} µm, "
         f"γ {d['gamma_urad']:.2f} µrad ({result['duration_s']:g} s recorded)",
         f"{'loop':8}{'DOF':12}{'settling ms':>13}{'overshoot %':>13}{'final error':>14}",
     ]
@@ -74,8 +83,9 @@ def render(result: dict[str, Any]) -> str:
         ont = loop["on_target_s"]
         lines.append(f"{'':8}on target from {'never' if ont is None else f'{1e3 * ont:.0f} ms'}")
     lines.append(
-        "Settling: 2 % band (or the on-target tolerance) around the final value; in closed loop "
-        "the overshoot includes removing the open-loop error."
+        "Settling: 2 % band of the step (or the on-target tolerance) around the final value; "
+        "overshoot: past the final value, % of the commanded step (0 for DOFs not commanded); "
+        "traces sampled every servo period."
     )
     if "plot" in result:
         lines.append(f"figure: {result['plot']}")
