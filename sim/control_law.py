@@ -30,6 +30,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import MutableSequence, Sequence
+from typing import TypeAlias
+
+import numpy as np
+from numpy.typing import NDArray
+
+# Python lists in the server's tick, float64 arrays in the compiled kernel.
+Vector: TypeAlias = Sequence[float] | NDArray[np.float64]
+MutableVector: TypeAlias = MutableSequence[float] | NDArray[np.float64]
 
 # --- configuration vector (built by ``sim.controller.ControllerConfig.law_vector``) ---
 C_J = 0  # 9: Jacobian, row-major (x, y, γ rows; PZT1..3 columns)
@@ -73,13 +81,13 @@ _EPS_S = 1e-12
 
 
 def control_law_step(
-    st: MutableSequence[float],
-    cfg: Sequence[float],
-    strain_um: Sequence[float],
-    sensor_pose: Sequence[float],
+    st: MutableVector,
+    cfg: Vector,
+    strain_um: Vector,
+    sensor_pose: Vector,
     has_sensor: bool,
     dt_s: float,
-    out: MutableSequence[float],
+    out: MutableVector,
 ) -> None:
     """One update of dt_s (s): ``st`` and ``out`` in place; see the module docstring.
 
@@ -153,7 +161,8 @@ def move_duration_s(
     """Duration of a rest-to-rest quintic over distance_um (an actuator's) within the
     limits: its peaks are 1.875 D/T (velocity), 5.774 D/T² (acceleration), 60 D/T³ (jerk)."""
     d = abs(distance_um)
-    return max(t_min_s, 1.875 * d / v_max, math.sqrt(5.7735 * d / a_max), (60.0 * d / j_max) ** (1 / 3))
+    t_jerk = math.pow(60.0 * d / j_max, 1.0 / 3.0)
+    return max(t_min_s, 1.875 * d / v_max, math.sqrt(5.7735 * d / a_max), t_jerk)
 
 
 def plan_move(

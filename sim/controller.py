@@ -51,7 +51,7 @@ class ControllerOutput:
     correction: Pose = field(default=Pose(0.0, 0.0, 0.0))  # outer-loop term c
 
     @classmethod
-    def from_vector(cls, out: Sequence[float]) -> ControllerOutput:
+    def from_vector(cls, out: law.Vector) -> ControllerOutput:
         """Read an output vector of ``sim.control_law`` (layout ``O_*``)."""
         o = [float(v) for v in out]
         ont = (o[9] > 0.5, o[10] > 0.5, o[11] > 0.5)
@@ -183,7 +183,9 @@ class Controller:
         if sensor_pose is None:
             law.control_law_step(self.state, self.law_config, strain_um, _ZERO, False, dt_s, out)
         else:
-            law.control_law_step(self.state, self.law_config, strain_um, sensor_pose, True, dt_s, out)
+            law.control_law_step(
+                self.state, self.law_config, strain_um, sensor_pose, True, dt_s, out
+            )
         ont = (out[9] > 0.5, out[10] > 0.5, out[11] > 0.5)
         return ControllerOutput(
             (out[0], out[1], out[2]),

@@ -93,7 +93,13 @@ class ControllerConfig:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
-        for name in ("rate_hz", "ki_per_s", "velocity_um_per_s", "accel_um_per_s2", "jerk_um_per_s3"):
+        for name in (
+            "rate_hz",
+            "ki_per_s",
+            "velocity_um_per_s",
+            "accel_um_per_s2",
+            "jerk_um_per_s3",
+        ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"require {name} > 0")
         if self.estimator_tau_s < 1.0 / self.rate_hz:
@@ -189,7 +195,9 @@ class ControllerConfig:
         for name, key in _TRIPLES.items():
             kwargs[name] = tuple(merged[f"{key}_{axis}"] for axis in _AXES)
         kwargs["jacobian"] = np.array(merged["jacobian"], dtype=np.float64)
-        kwargs["stroke"] = StrokeRange(float(merged["stroke_min_um"]), float(merged["stroke_max_um"]))
+        kwargs["stroke"] = StrokeRange(
+            float(merged["stroke_min_um"]), float(merged["stroke_max_um"])
+        )
         assert set(kwargs) == {f.name for f in fields(cls)}
         return cls(**kwargs)
 

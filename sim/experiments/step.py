@@ -13,7 +13,6 @@ pose, which in open loop holds the Jacobian's error.
 from __future__ import annotations
 
 import dataclasses
-
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any

@@ -171,6 +171,21 @@ def _pose_scalar(
     out[2] *= 1.0 - kappa * cross / (span * span)
 
 
+def _readings_scalar(
+    x: FloatArray,
+    volts: FloatArray,
+    play: FloatArray,
+    pars: FloatArray,
+    geo: tuple[FloatArray, FloatArray, FloatArray, FloatArray, float, float],
+    out: FloatArray,
+) -> None:
+    """True pose into out[0:3] and true tip extensions into out[3:6], in one call (each
+    call from Python costs microseconds of argument unboxing)."""
+    skew, jg, hess, tinv, kappa, span = geo
+    _pose_scalar(x[:3], skew, jg, hess, tinv, kappa, span, out[:3])
+    _tip_scalar(x, volts, play, pars, out[3:6])
+
+
 # --- the closed loop: the control law (``sim.control_law``, compiled here) and the plant ---
 _law_step = control_law.control_law_step
 # numba caches a function by its own file and bytecode only: the fused loop inlines the
@@ -234,12 +249,19 @@ def _compile() -> bool:
         # compiled functions marshals every array argument (a split servo step ran at
         # half speed).
         inline: Literal["never", "always"] = "never" if name in _ENTRY_POINTS else "always"
+        # The plant's arithmetic may be reassociated (2x faster, differences at 1e-16);
+        # the control law must not, so that the compiled law equals the interpreted one.
+        fast = name in _FASTMATH
         try:
-            compiled[name] = numba.njit(cache=cache, nogil=True, inline=inline)(g[name])
+            compiled[name] = numba.njit(cache=cache, nogil=True, inline=inline, fastmath=fast)(
+                g[name]
+            )
         except RuntimeError as exc:  # no writable cache directory: compile every run
             _log.warning("numba cannot cache the plant kernels (%s); set NUMBA_CACHE_DIR", exc)
             cache = False
-            compiled[name] = numba.njit(cache=False, nogil=True, inline=inline)(g[name])
+            compiled[name] = numba.njit(cache=False, nogil=True, inline=inline, fastmath=fast)(
+                g[name]
+            )
         g[name] = compiled[name]
     return True
 
@@ -249,15 +271,24 @@ _SCALAR = (
     "_servo_run_scalar",
     "_tip_scalar",
     "_pose_scalar",
+    "_readings_scalar",
     "_law_step",
     "_loop_run_scalar",
 )
+_FASTMATH = ("_tip_free", "_servo_run_scalar", "_tip_scalar", "_pose_scalar", "_readings_scalar")
 # Called from Python: compiled as functions of their own (and inlined nowhere).
-_ENTRY_POINTS = ("_servo_run_scalar", "_tip_scalar", "_pose_scalar", "_loop_run_scalar")
+_ENTRY_POINTS = (
+    "_servo_run_scalar",
+    "_tip_scalar",
+    "_pose_scalar",
+    "_readings_scalar",
+    "_loop_run_scalar",
+)
 COMPILED = _compile()
 servo_run: Callable[..., None] = globals()["_servo_run_scalar"]
 tip_scalar: Callable[..., None] = globals()["_tip_scalar"]
 pose_scalar: Callable[..., None] = globals()["_pose_scalar"]
+readings_scalar: Callable[..., None] = globals()["_readings_scalar"]
 loop_run: Callable[..., None] = globals()["_loop_run_scalar"]
 # The control law as compiled into ``loop_run`` (tests hold it to the interpreted one).
 law_step: Callable[..., None] = globals()["_law_step"]

@@ -71,7 +71,13 @@ def _pack_pars(p: PlantParams, mech: Mechanism, thresholds_v: FloatArray) -> Flo
         "nl_3": p.input_nonlinearity[2],
         "stroke_min_um": p.stroke.min_um,
         "stroke_span_um": p.stroke.max_um - p.stroke.min_um,
-        **dict(zip(("notch_b0", "notch_b1", "notch_b2", "notch_a1", "notch_a2"), p.servo_notch)),
+        **dict(
+            zip(
+                ("notch_b0", "notch_b1", "notch_b2", "notch_a1", "notch_a2"),
+                p.servo_notch,
+                strict=True,
+            )
+        ),
     }
     return np.array([values[name] for name in kernel.PARS], dtype=np.float64)
 
@@ -105,6 +111,7 @@ class SimulatedStage:
         strain_seq, sensor_seq = np.random.SeedSequence(seed).spawn(2)
         self._rng_strain = np.random.Generator(np.random.PCG64(strain_seq))
         self._rng_sensor = np.random.Generator(np.random.PCG64(sensor_seq))
+        self._out = np.zeros(6)  # scratch for readings(): true pose, true tip
         self.reset()
         self._warm_up()
 
@@ -121,6 +128,7 @@ class SimulatedStage:
         )  # fmt: skip
         self.true_pose_array()
         self.true_tip_um()
+        self.readings()
 
     # ----- state -----
     def reset(self) -> None:
@@ -192,8 +200,8 @@ class SimulatedStage:
             noise = self.params.strain_noise_um * self._rng_strain.standard_normal((n, 3))
             kernel.servo_run(
                 n, self.targets, self.servo, self.voltage_set, noise, self.x, self.volts,
-                self.integ, self.play, self.notch, self.gauge, self._ad, self._bd, self.thresholds_v,
-                self.pars,
+                self.integ, self.play, self.notch, self.gauge, self._ad, self._bd,
+                self.thresholds_v, self.pars,
             )  # fmt: skip
             self._steps += n
             self.t_s = self._steps / self.servo_rate_hz
@@ -245,15 +253,17 @@ class SimulatedStage:
 
     def readings(self) -> PlantReadings:
         """Current readings; no time passes and no noise is drawn."""
-        true_pose = self.true_pose_array()
-        sensed = true_pose + self._sensor_noise
-        on = self.servo > 0.5
+        out = self._out
+        kernel.readings_scalar(self.x, self.volts, self.play, self.pars, self._geo, out)
+        p = out.tolist()
+        n = self._sensor_noise.tolist()
+        g, v, s = self.gauge.tolist(), self.volts.tolist(), self.servo.tolist()
         return PlantReadings(
             t_s=self.t_s,
-            strain_um=_as_triple(self.gauge),
-            voltage_v=_as_triple(self.volts),
-            sensor_pose=Pose(*_as_triple(sensed)),
-            true_pose=Pose(*_as_triple(true_pose)),
-            true_l_um=_as_triple(self.true_tip_um()),
-            servo_on=(bool(on[0]), bool(on[1]), bool(on[2])),
+            strain_um=(g[0], g[1], g[2]),
+            voltage_v=(v[0], v[1], v[2]),
+            sensor_pose=Pose(p[0] + n[0], p[1] + n[1], p[2] + n[2]),
+            true_pose=Pose(p[0], p[1], p[2]),
+            true_l_um=(p[3], p[4], p[5]),
+            servo_on=(s[0] > 0.5, s[1] > 0.5, s[2] > 0.5),
         )

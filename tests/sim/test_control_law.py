@@ -131,8 +131,10 @@ def test_on_target_per_axis_after_the_settling_window() -> None:
 def test_config_round_trips_through_its_dict() -> None:
     cfg = ControllerConfig(ki_per_s=200.0, tolerance=(0.05, 0.03, 0.3), settle_window_s=0.004)
     d = cfg.to_dict()
-    assert d["tolerance_x_um"] == 0.05 and d["tolerance_gamma_urad"] == 0.3
-    assert d["settle_window_s"] == 0.004 and d["ki_per_s"] == 200.0
+    assert d["tolerance_x_um"] == 0.05
+    assert d["tolerance_gamma_urad"] == 0.3
+    assert d["settle_window_s"] == 0.004
+    assert d["ki_per_s"] == 200.0
     back = ControllerConfig.from_dict(d)
     assert back.to_dict() == d
     assert ControllerConfig.from_dict({"ki_per_s": 100.0}, base=cfg).tolerance == cfg.tolerance
