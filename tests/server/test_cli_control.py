@@ -62,7 +62,7 @@ def test_step_json_and_plot(capsys: pytest.CaptureFixture[str], tmp_path: Path) 
         assert {"settling_s", "overshoot_percent", "final_error", "on_target_s", "trace"} <= set(
             loop
         )
-        assert len(loop["trace"]["t_s"]) == 100
+        assert len(loop["trace"]["t_s"]) == 1000  # 0.1 s at the 10 kHz servo rate
 
 
 def test_step_text_pose_step(capsys: pytest.CaptureFixture[str]) -> None:
