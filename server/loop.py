@@ -10,6 +10,7 @@ never swallowed.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
@@ -17,7 +18,8 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from typing import Literal
+from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 
@@ -25,7 +27,7 @@ from server.events import EventBus
 from server.loop_state import Command, Gate, Halt, Move, Reset, SetMode
 from server.snapshot import ClockName, LatencyRing, LoopStats, StateSnapshot
 from server.stages import FaultError, NotConnectedError, Readings, SettleTimeoutError, Stage
-from sim.controller import Controller, ControllerOutput, LoopMode
+from sim.controller import Controller, ControllerConfig, ControllerOutput, LoopMode
 from sim.kinematics import StageKinematics
 from sim.types import Actuators, Pose
 from sim.workspace import Reachability
@@ -49,6 +51,7 @@ class ControlLoop:
         clock: ClockName = "wall",
         realtime: bool = False,
         start_halted: bool = False,
+        params_path: Path | None = None,
     ) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError("require rate_hz > 0")
@@ -69,6 +72,8 @@ class ControlLoop:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._stop_now = threading.Event()  # a halt asked from another thread, not yet applied
+        self._params_path = params_path
+        self._load_parameters()
         # Loop-thread state (touched only inside step(), under _step_lock).
         self._out: ControllerOutput | None = None
         self._fault: str | None = None
@@ -397,6 +402,53 @@ class ControlLoop:
             self._queue.put(Reset())
         self.bus.publish("reset", source)
 
+    # --- controller parameters (GET/PUT /api/controller) -------------------------------
+
+    def controller_parameters(self) -> dict[str, Any]:
+        """Every parameter of the controller, unit-suffixed (``ControllerConfig.to_dict``)."""
+        return self._ctl.config.to_dict()
+
+    def configure_controller(self, changes: dict[str, Any], source: str) -> dict[str, Any]:
+        """Change gains, shaping, filter, tolerance or window between two ticks.
+
+        Raises ValueError for an unknown, read-only, non-finite or unstable set (the
+        discrete closed-loop poles are checked by ``ControllerConfig``); nothing changes then.
+        """
+        fixed = sorted(READ_ONLY_PARAMETERS & set(changes))
+        if fixed:
+            raise ValueError(f"{', '.join(fixed)}: set by the stage or a calibration, not here")
+        for key, value in changes.items():
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"{key} must be a number")
+            if not math.isfinite(value):
+                raise ValueError(f"{key} must be finite")
+        config = ControllerConfig.from_dict(changes, base=self._ctl.config)
+        with self._step_lock:
+            self._ctl.configure(config)
+        self._save_parameters()
+        self.bus.publish("controller", source, changes=changes)
+        return config.to_dict()
+
+    def _load_parameters(self) -> None:
+        if self._params_path is None or not self._params_path.is_file():
+            return
+        try:
+            saved = json.loads(self._params_path.read_text())
+            changes = {k: v for k, v in saved.items() if k not in READ_ONLY_PARAMETERS}
+            self._ctl.configure(ControllerConfig.from_dict(changes, base=self._ctl.config))
+        except (OSError, ValueError, TypeError) as exc:
+            log.error("ignoring saved controller parameters %s: %s", self._params_path, exc)
+
+    def _save_parameters(self) -> None:
+        if self._params_path is None:
+            return
+        kept = {
+            k: v for k, v in self._ctl.config.to_dict().items() if k not in READ_ONLY_PARAMETERS
+        }
+        tmp = self._params_path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(kept, indent=1))
+        os.replace(tmp, self._params_path)
+
     def reserve(self, owner: str) -> None:
         """Hold the stage for ``owner`` (a run): motion from anyone else is refused."""
         with self._gate.lock:
@@ -441,6 +493,7 @@ class ControlLoop:
         return snap
 
 
+READ_ONLY_PARAMETERS = frozenset({"jacobian", "stroke_min_um", "stroke_max_um", "rate_hz"})
 _AXIS_FIELD: dict[str, str] = {"x": "x_um", "y": "y_um", "gamma": "gamma_urad"}
 _NO_READINGS = Readings(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None)
 _RT_PRIORITY = 10  # low among real-time priorities: above every ordinary process

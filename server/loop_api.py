@@ -8,7 +8,7 @@ so routes, the websocket fan-out and the 3D view never know which one they have.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Protocol
+from typing import Any, Protocol
 
 from server.runs import RunParams
 from server.snapshot import ClockName, StateSnapshot
@@ -55,6 +55,10 @@ class LoopApi(Protocol):
     def reset(self, source: str) -> None: ...
 
     def wait_on_target(self, move_id: int, timeout_s: float) -> StateSnapshot: ...
+
+    def controller_parameters(self) -> dict[str, Any]: ...
+
+    def configure_controller(self, changes: dict[str, Any], source: str) -> dict[str, Any]: ...
 
     def wait_until(self, predicate: Callable[[StateSnapshot], bool], timeout_s: float) -> bool: ...
 

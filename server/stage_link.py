@@ -225,6 +225,14 @@ class StageLink:
                     self._halt_sock = None
         log.error("halt from %s could not reach the stage process (%s)", source, self._down)
 
+    def controller_parameters(self) -> dict[str, Any]:
+        result: dict[str, Any] = self.call("controller_get")
+        return result
+
+    def configure_controller(self, changes: dict[str, Any], source: str) -> dict[str, Any]:
+        result: dict[str, Any] = self.call("controller_set", changes=changes, source=source)
+        return result
+
     def wait_on_target(self, move_id: int, timeout_s: float) -> StateSnapshot:
         wire = self.call("wait_on_target", timeout_s + _CALL_TIMEOUT_S, move_id=move_id,
                           timeout_s=timeout_s)  # fmt: skip

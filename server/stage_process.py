@@ -57,6 +57,8 @@ class StageServer:
             "run_start": lambda a: runs.start(RunParams(**a["params"]), a["source"]),
             "run_cancel": lambda a: runs.cancel(int(a["run_id"]), a["source"]),
             "run_active": lambda a: runs.active_id,
+            "controller_get": lambda a: loop.controller_parameters(),
+            "controller_set": lambda a: loop.configure_controller(a["changes"], a["source"]),
         }
 
     def hello(self) -> dict[str, Any]:

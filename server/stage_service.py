@@ -42,6 +42,7 @@ def build_loop(settings: Settings, bus: EventBus) -> ControlLoop:
         clock=settings.clock,
         realtime=settings.realtime,
         start_halted=settings.start_halted,
+        params_path=settings.data_dir / "controller.json",
     )
 
 

@@ -1,0 +1,51 @@
+"""GET/PUT /api/controller: validated (stability included), applied, persisted, logged."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+
+from server.app import create_app
+from tests.server.conftest import virtual_settings
+
+
+def test_get_lists_the_parameters_with_units(client: TestClient) -> None:
+    body = client.get("/api/controller").json()
+    params = body["parameters"]
+    assert {"ki_per_s", "tolerance_x_um", "settle_window_s", "jerk_um_per_s3"} <= set(params)
+    assert "jacobian" in body["read_only"]
+
+
+def test_put_changes_applies_logs_and_persists(client: TestClient, tmp_path: Path) -> None:
+    r = client.put("/api/controller", json={"ki_per_s": 250.0, "settle_window_s": 0.003})
+    assert r.status_code == 200, r.text
+    assert r.json()["parameters"]["ki_per_s"] == 250.0
+    assert client.get("/api/controller").json()["parameters"]["settle_window_s"] == 0.003
+    events = client.app.state.bus.since(0)  # type: ignore[attr-defined]
+    assert any(e.kind == "controller" and e.data["changes"]["ki_per_s"] == 250.0 for e in events)
+    with TestClient(create_app(virtual_settings(tmp_path))) as again:
+        assert again.get("/api/controller").json()["parameters"]["ki_per_s"] == 250.0
+
+
+@pytest.mark.parametrize(
+    ("changes", "why"),
+    [
+        ({"ki_per_s": 1e9}, "pole"),
+        ({"jacobian": 1.0}, "set by the stage"),
+        ({"stroke_max_um": 20.0}, "set by the stage"),
+        ({"kii_per_s": 1.0}, "unknown"),
+        ({"ki_per_s": "300"}, ""),
+        ({"ki_per_s": True}, ""),
+        ({}, "at least one"),
+    ],
+)
+def test_bad_sets_are_refused_and_nothing_changes(
+    client: TestClient, changes: dict[str, object], why: str
+) -> None:
+    before = client.get("/api/controller").json()
+    r = client.put("/api/controller", json=changes)
+    assert r.status_code == 422
+    assert why in r.text
+    assert client.get("/api/controller").json() == before
