@@ -1,0 +1,147 @@
+"""``AsyncClient``: the console's REST API over httpx, for asyncio code (ophyd-async, bluesky).
+
+    async with AsyncClient("http://127.0.0.1:8000") as stage:
+        await stage.move(2.0, -1.0, -300.0)      # waits until on target
+        print((await stage.state()).measured)
+
+Every call raises a ``server.client.errors`` exception on refusal; the token is read from
+``MICROSTAGE_TOKEN`` unless given.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from types import TracebackType
+from typing import TypeVar
+
+import httpx
+
+from server.client import _calls
+from server.client._calls import DEFAULT_URL, Call
+from server.client.errors import RunTimeoutError
+from server.client.models import Ack, Axis, CheckResult, Health, LoopMode, MoveResult, State
+from server.client.runs import Run, RunSummary
+from server.client.stream import AsyncStateStream, ws_url
+
+T = TypeVar("T")
+
+
+class AsyncClient:
+    """An asyncio client of one console; ``async with`` it, or ``await close()`` it."""
+
+    def __init__(
+        self,
+        url: str = DEFAULT_URL,
+        *,
+        token: str | None = None,
+        client_name: str | None = None,
+        timeout_s: float = 30.0,
+        transport: httpx.AsyncBaseTransport | None = None,
+    ) -> None:
+        self.url = url.rstrip("/")
+        self._headers = _calls.headers(token, client_name)
+        self._http = httpx.AsyncClient(
+            base_url=self.url, headers=self._headers, timeout=timeout_s, transport=transport
+        )
+
+    async def __aenter__(self) -> AsyncClient:
+        return self
+
+    async def __aexit__(
+        self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        await self.close()
+
+    async def close(self) -> None:
+        await self._http.aclose()
+
+    async def _do(self, call: Call[T]) -> T:
+        timeout = httpx.USE_CLIENT_DEFAULT if call.timeout_s is None else call.timeout_s
+        try:
+            response = await self._http.request(
+                call.method, call.path, json=call.json, timeout=timeout
+            )
+        except httpx.TransportError as exc:
+            raise _calls.unreachable(call, self.url, exc) from exc
+        return _calls.finish(call, response)
+
+    async def health(self) -> Health:
+        """Whether the console, its loop and the stage are well."""
+        return await self._do(_calls.health())
+
+    async def state(self) -> State:
+        """The latest snapshot: setpoint, measured and true pose, actuators, on_target."""
+        return await self._do(_calls.state())
+
+    async def on_target(self) -> bool:
+        """Whether the last move is on target (PI's ``ONT?``)."""
+        return (await self.state()).on_target
+
+    async def move(
+        self,
+        x_um: float,
+        y_um: float,
+        gamma_urad: float,
+        wait: bool = True,
+        timeout_s: float = 5.0,
+    ) -> MoveResult:
+        """Absolute move; with ``wait`` return once on target (``MoveTimeoutError`` if not)."""
+        return await self._do(_calls.move(x_um, y_um, gamma_urad, wait, timeout_s))
+
+    async def jog(self, axis: Axis, step: float) -> MoveResult:
+        """Relative move of the setpoint along ``axis``: µm for x and y, µrad for gamma."""
+        return await self._do(_calls.jog(axis, step))
+
+    async def check(self, x_um: float, y_um: float, gamma_urad: float) -> CheckResult:
+        """Dry run (PI's ``VMO?``): reachable or not, and which PZT limits it."""
+        return await self._do(_calls.check(x_um, y_um, gamma_urad))
+
+    async def set_loop(self, mode: LoopMode) -> Ack:
+        """Open (strain gauges only) or close (eddy-current probes) the end-effector loop."""
+        return await self._do(_calls.set_loop(mode))
+
+    async def halt(self) -> Ack:
+        """Stop where the stage is; motion is refused until ``reset()`` (PI's ``STP``)."""
+        return await self._do(_calls.halt())
+
+    async def reset(self) -> Ack:
+        """Clear a halt or fault; the setpoint becomes where the stage stands."""
+        return await self._do(_calls.reset())
+
+    async def start_run(
+        self, n: int = 11, seed: int = 1, loop: str = "both", settle_timeout_s: float = 5.0
+    ) -> Run:
+        """Start the Tables II/III protocol on ``n`` random points; returns it as it starts."""
+        return await self.run(await self._do(_calls.start_run(n, seed, loop, settle_timeout_s)))
+
+    async def runs(self) -> list[RunSummary]:
+        """Past and current runs, newest first."""
+        return await self._do(_calls.runs())
+
+    async def run(self, run_id: int) -> Run:
+        """A run with its points so far and its mean errors beside the paper's."""
+        return await self._do(_calls.run(run_id))
+
+    async def run_csv(self, run_id: int) -> str:
+        """The run's points as CSV text."""
+        return await self._do(_calls.run_csv(run_id))
+
+    async def cancel_run(self, run_id: int) -> Ack:
+        """Stop a run after its current point."""
+        return await self._do(_calls.cancel_run(run_id))
+
+    async def wait_run(self, run_id: int, timeout_s: float = 600.0, poll_s: float = 0.25) -> Run:
+        """Poll until the run is no longer running; ``RunTimeoutError`` past ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        run = await self.run(run_id)
+        while run.running:
+            if time.monotonic() > deadline:
+                raise RunTimeoutError(f"run {run_id} still running after {timeout_s:g} s")
+            await asyncio.sleep(poll_s)
+            run = await self.run(run_id)
+        return run
+
+    def stream(self, open_timeout_s: float = 10.0) -> AsyncStateStream:
+        """The ``/ws`` stream as an async iterator of ``State``; events gather in ``.events``."""
+        return AsyncStateStream(ws_url(self.url), self._headers, open_timeout_s)

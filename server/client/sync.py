@@ -1,0 +1,144 @@
+"""``Client``: the console's REST API over httpx, blocking, for lab scripts.
+
+    with Client("http://127.0.0.1:8000") as stage:
+        stage.move(2.0, -1.0, -300.0)            # waits until on target (PI's MOV + WAITONT)
+        print(stage.state().measured)            # eddy-current pose (qPOS)
+
+Every call raises a ``server.client.errors`` exception on refusal; the token is read from
+``MICROSTAGE_TOKEN`` unless given.
+"""
+
+from __future__ import annotations
+
+import time
+from types import TracebackType
+from typing import TypeVar
+
+import httpx
+
+from server.client import _calls
+from server.client._calls import DEFAULT_URL, Call
+from server.client.errors import RunTimeoutError
+from server.client.models import Ack, Axis, CheckResult, Health, LoopMode, MoveResult, State
+from server.client.runs import Run, RunSummary
+from server.client.stream import StateStream, ws_url
+
+T = TypeVar("T")
+
+
+class Client:
+    """A blocking client of one console; use it as a context manager, or ``close()`` it."""
+
+    def __init__(
+        self,
+        url: str = DEFAULT_URL,
+        *,
+        token: str | None = None,
+        client_name: str | None = None,
+        timeout_s: float = 30.0,
+        transport: httpx.BaseTransport | None = None,
+    ) -> None:
+        self.url = url.rstrip("/")
+        self._headers = _calls.headers(token, client_name)
+        self._http = httpx.Client(
+            base_url=self.url, headers=self._headers, timeout=timeout_s, transport=transport
+        )
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(
+        self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._http.close()
+
+    def _do(self, call: Call[T]) -> T:
+        timeout = httpx.USE_CLIENT_DEFAULT if call.timeout_s is None else call.timeout_s
+        try:
+            response = self._http.request(call.method, call.path, json=call.json, timeout=timeout)
+        except httpx.TransportError as exc:
+            raise _calls.unreachable(call, self.url, exc) from exc
+        return _calls.finish(call, response)
+
+    def health(self) -> Health:
+        """Whether the console, its loop and the stage are well."""
+        return self._do(_calls.health())
+
+    def state(self) -> State:
+        """The latest snapshot: setpoint, measured and true pose, actuators, on_target."""
+        return self._do(_calls.state())
+
+    def on_target(self) -> bool:
+        """Whether the last move is on target (PI's ``ONT?``)."""
+        return self.state().on_target
+
+    def move(
+        self,
+        x_um: float,
+        y_um: float,
+        gamma_urad: float,
+        wait: bool = True,
+        timeout_s: float = 5.0,
+    ) -> MoveResult:
+        """Absolute move; with ``wait`` return once on target (``MoveTimeoutError`` if not)."""
+        return self._do(_calls.move(x_um, y_um, gamma_urad, wait, timeout_s))
+
+    def jog(self, axis: Axis, step: float) -> MoveResult:
+        """Relative move of the setpoint along ``axis``: µm for x and y, µrad for gamma."""
+        return self._do(_calls.jog(axis, step))
+
+    def check(self, x_um: float, y_um: float, gamma_urad: float) -> CheckResult:
+        """Dry run (PI's ``VMO?``): reachable or not, and which PZT limits it."""
+        return self._do(_calls.check(x_um, y_um, gamma_urad))
+
+    def set_loop(self, mode: LoopMode) -> Ack:
+        """Open (strain gauges only) or close (eddy-current probes) the end-effector loop."""
+        return self._do(_calls.set_loop(mode))
+
+    def halt(self) -> Ack:
+        """Stop where the stage is; motion is refused until ``reset()`` (PI's ``STP``)."""
+        return self._do(_calls.halt())
+
+    def reset(self) -> Ack:
+        """Clear a halt or fault; the setpoint becomes where the stage stands."""
+        return self._do(_calls.reset())
+
+    def start_run(
+        self, n: int = 11, seed: int = 1, loop: str = "both", settle_timeout_s: float = 5.0
+    ) -> Run:
+        """Start the Tables II/III protocol on ``n`` random points; returns it as it starts."""
+        return self.run(self._do(_calls.start_run(n, seed, loop, settle_timeout_s)))
+
+    def runs(self) -> list[RunSummary]:
+        """Past and current runs, newest first."""
+        return self._do(_calls.runs())
+
+    def run(self, run_id: int) -> Run:
+        """A run with its points so far and its mean errors beside the paper's."""
+        return self._do(_calls.run(run_id))
+
+    def run_csv(self, run_id: int) -> str:
+        """The run's points as CSV text."""
+        return self._do(_calls.run_csv(run_id))
+
+    def cancel_run(self, run_id: int) -> Ack:
+        """Stop a run after its current point."""
+        return self._do(_calls.cancel_run(run_id))
+
+    def wait_run(self, run_id: int, timeout_s: float = 600.0, poll_s: float = 0.25) -> Run:
+        """Poll until the run is no longer running; ``RunTimeoutError`` past ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        run = self.run(run_id)
+        while run.running:
+            if time.monotonic() > deadline:
+                raise RunTimeoutError(f"run {run_id} still running after {timeout_s:g} s")
+            time.sleep(poll_s)
+            run = self.run(run_id)
+        return run
+
+    def stream(self, open_timeout_s: float = 10.0) -> StateStream:
+        """The ``/ws`` stream as an iterator of ``State``; events gather in ``.events``."""
+        return StateStream(ws_url(self.url), self._headers, open_timeout_s)
