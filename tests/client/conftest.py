@@ -23,6 +23,15 @@ def live_url(tmp_path: Path) -> Iterator[str]:
 
 
 @pytest.fixture
+def virtual_url(tmp_path: Path) -> Iterator[str]:
+    """A console on the virtual clock: the loop steps only while a request waits, so a
+    wait covers exactly its timeout of loop time however the machine schedules threads."""
+    settings = Settings(data_dir=tmp_path, view3d=False, realtime=False, clock="virtual")
+    with serve_in_thread(create_app(settings)) as url:
+        yield url
+
+
+@pytest.fixture
 def token_url(tmp_path: Path) -> Iterator[str]:
     """A console that requires a token (as off loopback), still bound to loopback here."""
     settings = Settings(data_dir=tmp_path, view3d=False, realtime=False, token=TOKEN)  # type: ignore[arg-type]

@@ -54,10 +54,11 @@ def test_unreachable_move_is_refused_with_its_violations(client: Client) -> None
     assert pzt2.required_um < pzt2.limit_um
 
 
-def test_a_wait_shorter_than_the_settle_time_is_a_timeout(client: Client) -> None:
-    # on target needs the error inside tolerance for settle_s = 10 ms: 5 ms can never do
-    with pytest.raises(MoveTimeoutError) as info:
-        client.move(4.0, 4.0, -300.0, timeout_s=0.005)
+def test_a_wait_shorter_than_the_settle_time_is_a_timeout(virtual_url: str) -> None:
+    # on target needs the error inside tolerance for settle_s = 10 ms: 5 ms of loop time
+    # can never do (on the wall clock a waiter woken late may find the stage settled)
+    with Client(virtual_url) as c, pytest.raises(MoveTimeoutError) as info:
+        c.move(4.0, 4.0, -300.0, timeout_s=0.005)
     assert isinstance(info.value, TimeoutError)
     assert info.value.status_code == 408
     assert "not on target" in str(info.value)

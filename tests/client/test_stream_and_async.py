@@ -25,10 +25,14 @@ def test_the_stream_yields_states_and_keeps_the_events(client: Client) -> None:
 
 
 def test_the_stream_is_an_iterator(client: Client) -> None:
+    ticks: list[int] = []
     with client.stream() as states:
-        ticks = [s.tick for _, s in zip(range(3), states, strict=False)]
+        for state in states:  # the first is sent on connecting, then the loop's newest
+            ticks.append(state.tick)
+            if state.tick > ticks[0] or len(ticks) == 300:  # 300 states: 10 s at 30 Hz
+                break
     assert ticks == sorted(ticks)
-    assert ticks[-1] > ticks[0]  # the first is sent on connecting, then the loop's newest
+    assert ticks[-1] > ticks[0]
 
 
 def test_a_stream_without_its_token_is_unauthorized(
