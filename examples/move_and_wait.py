@@ -4,74 +4,79 @@ Start the console first (``make run`` or ``microstage serve``), then::
 
     .venv/bin/python examples/move_and_wait.py [--url http://127.0.0.1:8000] [--token T]
 
-Every pose is (x µm, y µm, γ µrad) relative to the rest pose. A refused move answers 409
-with the actuator and limit that forbid it; a wait that runs out answers 408.
+It uses the typed client, ``server.client.Client``: every pose is (x µm, y µm, γ µrad)
+relative to the rest pose; a refused move raises ``RefusedError`` naming the actuator and
+limit (409), a wait that runs out ``MoveTimeoutError`` (408). The token, when the console
+needs one, comes from ``--token`` or ``MICROSTAGE_TOKEN``.
 """
 
 from __future__ import annotations
 
 import argparse
-import time
-from typing import Any
 
-import httpx
+from server.client import Client, MoveResult, RefusedError, Run, State
 
 
-def show(label: str, state: dict[str, Any]) -> None:
-    m = state["measured"]
-    print(
-        f"{label:<28} loop={state['loop']:<6} on_target={state['on_target']!s:<5} "
-        f"measured x={m['x_um']:+8.3f} µm  y={m['y_um']:+8.3f} µm  γ={m['gamma_urad']:+9.2f} µrad"
+def show(label: str, state: State) -> None:
+    m = state.measured
+    where = (
+        "no probe reading"
+        if m is None
+        else f"measured x={m.x_um:+8.3f} µm  y={m.y_um:+8.3f} µm  γ={m.gamma_urad:+9.2f} µrad"
     )
+    print(f"{label:<28} loop={state.loop:<6} on_target={state.on_target!s:<5} {where}")
 
 
-def session(api: httpx.Client) -> dict[str, Any]:
+def arrived(moved: MoveResult) -> State:
+    """The state a waited move answered with, on target."""
+    if moved.state is None:
+        raise RuntimeError(f"move {moved.move_id} was not waited for")
+    return moved.state
+
+
+def session(stage: Client) -> Run:
     """The whole scripted session; returns the finished run."""
-    print(api.get("/api/health").json())
-    api.post("/api/reset")  # clear a halt left by someone else; the stage stays where it is
-    target = {"x_um": 2.0, "y_um": -1.0, "gamma_urad": -300.0}
-    moved = api.post("/api/move", json={**target, "wait": True, "timeout_s": 5}).json()
-    show("move to (2, -1, -300)", moved["state"])
+    print(stage.health())
+    stage.reset()  # clear a halt left by someone else; the stage stays where it is
+    target = (2.0, -1.0, -300.0)
+    moved = stage.move(*target, wait=True, timeout_s=5.0)  # PI: MOV, then WAITONT
+    show("move to (2, -1, -300)", arrived(moved))
 
-    api.post("/api/jog", json={"axis": "x", "step": 0.5})  # relative: +0.5 µm in x
-    time.sleep(0.2)
-    show("jog x +0.5 µm", api.get("/api/state").json())
+    jogged = stage.jog("x", 0.5)  # relative: +0.5 µm in x
+    with stage.stream() as states:  # the first state on target after the jog
+        state = states.wait_for(lambda s: s.move_id >= jogged.move_id and s.on_target, 5.0)
+    show("jog x +0.5 µm", state)
 
-    refused = api.post("/api/move", json={"x_um": 30.0, "y_um": 0.0, "gamma_urad": -300.0})
-    print(f"move to x = 30 µm: {refused.status_code} {refused.json()['detail']}")
+    try:
+        stage.move(30.0, 0.0, -300.0)
+    except RefusedError as refused:
+        limits = ", ".join(f"PZT{v.actuator} {v.limit}" for v in refused.violations)
+        print(f"move to x = 30 µm: {refused.status_code} {refused.detail} [{limits}]")
 
-    api.put("/api/loop", json={"mode": "closed"})  # eddy-current feedback on
-    moved = api.post("/api/move", json={**target, "wait": True}).json()
-    show("closed loop, same target", moved["state"])
+    stage.set_loop("closed")  # eddy-current feedback on
+    show("closed loop, same target", arrived(stage.move(*target)))
 
-    run_id = api.post("/api/runs", json={"n": 3, "seed": 1, "loop": "both"}).json()["id"]
-    run: dict[str, Any] = api.get(f"/api/runs/{run_id}").json()
-    while run["status"] == "running":
-        time.sleep(0.25)
-        run = api.get(f"/api/runs/{run_id}").json()
-    print(f"run {run_id}: {run['status']}, {run['points_done']} points")
-    for mode, err in run["mean_abs_error"].items():
-        paper = run["paper_mean_abs_error"][mode]
+    run = stage.wait_run(stage.start_run(n=3, seed=1, loop="both").id, timeout_s=120.0)
+    print(f"run {run.id}: {run.status}, {run.points_done} points")
+    means, paper = run.mean_abs_error or {}, run.paper_mean_abs_error or {}
+    for mode, err in means.items():
+        ref = paper[mode]
         print(
-            f"  {mode:<6} mean |error| x {err['x_um']:.3f} µm (paper {paper['x_um']}), "
-            f"y {err['y_um']:.3f} µm ({paper['y_um']}), γ {err['gamma_urad']:.2f} µrad "
-            f"({paper['gamma_urad']})"
+            f"  {mode:<6} mean |error| x {err.x_um:.3f} µm (paper {ref.x_um}), "
+            f"y {err.y_um:.3f} µm ({ref.y_um}), γ {err.gamma_urad:.2f} µrad ({ref.gamma_urad})"
         )
-    csv_text = api.get(f"/api/runs/{run_id}/csv").text
-    print(f"  CSV: {len(csv_text.splitlines()) - 1} rows, columns {csv_text.splitlines()[0][:60]}…")
+    lines = stage.run_csv(run.id).splitlines()
+    print(f"  CSV: {len(lines) - 1} rows, columns {lines[0][:60]}…")
     return run
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--url", default="http://127.0.0.1:8000")
-    parser.add_argument("--token", default=None, help="access token, when the server needs one")
+    parser.add_argument("--token", default=None, help="access token (default: MICROSTAGE_TOKEN)")
     args = parser.parse_args()
-    headers = {"X-Client": "move_and_wait.py"}
-    if args.token:
-        headers["Authorization"] = f"Bearer {args.token}"
-    with httpx.Client(base_url=args.url, headers=headers, timeout=30) as api:
-        session(api)
+    with Client(args.url, token=args.token, client_name="move_and_wait.py") as stage:
+        session(stage)
 
 
 if __name__ == "__main__":

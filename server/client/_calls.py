@@ -189,7 +189,7 @@ def error_for(call: Call[Any], response: httpx.Response) -> errors.ClientError:
         reasons = detail if isinstance(detail, list) else [detail]
         return errors.InvalidRequestError(f"{where}: invalid request: {reasons}", reasons=reasons)
     message = f"{where}: {status} {detail}"
-    kwargs: dict[str, Any] = {"status_code": status, "error": name}
+    kwargs: dict[str, Any] = {"status_code": status, "error": name, "detail": str(detail)}
     if status == 409:
         return errors.RefusedError(message, violations=violations(body, "error"), **kwargs)
     by_status: dict[int, type[errors.ClientError]] = {

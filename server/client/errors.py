@@ -18,12 +18,18 @@ class ClientError(Exception):
     """Base of every error the client raises; ``status_code`` is None when nothing answered."""
 
     def __init__(
-        self, message: str, *, status_code: int | None = None, error: str | None = None
+        self,
+        message: str,
+        *,
+        status_code: int | None = None,
+        error: str | None = None,
+        detail: str | None = None,
     ) -> None:
         super().__init__(message)
         self.message = message
         self.status_code = status_code
         self.error = error  # the server's name for it, e.g. "LimitError"
+        self.detail = message if detail is None else detail  # the server's own words
 
 
 class ProtocolError(ClientError):
@@ -40,8 +46,9 @@ class RefusedError(ClientError):
         violations: Sequence[Violation] = (),
         status_code: int | None = 409,
         error: str | None = None,
+        detail: str | None = None,
     ) -> None:
-        super().__init__(message, status_code=status_code, error=error)
+        super().__init__(message, status_code=status_code, error=error, detail=detail)
         self.violations: tuple[Violation, ...] = tuple(violations)
 
 

@@ -48,6 +48,7 @@ def test_unreachable_move_is_refused_with_its_violations(client: Client) -> None
     assert err.status_code == 409
     assert err.error == "LimitError"
     assert "PZT2" in str(err)
+    assert err.detail.startswith("unreachable pose: PZT2")
     assert {v.actuator for v in err.violations} == {1, 2, 3}
     pzt2 = next(v for v in err.violations if v.actuator == 2)
     assert pzt2.limit == "min"

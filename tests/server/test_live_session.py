@@ -15,6 +15,7 @@ import pytest
 from websockets.sync.client import connect
 
 from server.app import create_app
+from server.client import Client
 from server.settings import Settings
 from server.stages import NotConnectedError
 from server.store import Store
@@ -38,11 +39,11 @@ def _example() -> ModuleType:
 def test_scripted_session_through_real_sockets(
     live_url: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    with httpx.Client(base_url=live_url, timeout=30) as api:
-        run = _example().session(api)
-        assert run["status"] == "completed"
-        assert run["points_done"] == 6
-        csv_text = api.get(f"/api/runs/{run['id']}/csv").text
+    with Client(live_url) as stage, httpx.Client(base_url=live_url, timeout=30) as api:
+        run = _example().session(stage)
+        assert run.status == "completed"
+        assert run.points_done == 6
+        csv_text = api.get(f"/api/runs/{run.id}/csv").text
         assert len(csv_text.splitlines()) == 7
         state = api.get("/api/state").json()
         assert state["loop_stats"]["clock"] == "wall"
