@@ -390,6 +390,8 @@ class ControlLoop:
         finally:
             self._queue.put(Halt())
             self.bus.publish("halt", source)
+        if self.running:  # answer once applied: a state read after the halt shows it
+            self.wait_until(lambda snap: snap.halted, _HALT_APPLIED_S)
 
     def reset(self, source: str) -> None:
         """Clear a halt or fault; the setpoint becomes what the device holds."""
@@ -493,6 +495,7 @@ class ControlLoop:
         return snap
 
 
+_HALT_APPLIED_S = 0.1
 READ_ONLY_PARAMETERS = frozenset({"jacobian", "stroke_min_um", "stroke_max_um", "rate_hz"})
 _AXIS_FIELD: dict[str, str] = {"x": "x_um", "y": "y_um", "gamma": "gamma_urad"}
 _NO_READINGS = Readings(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None)
