@@ -32,7 +32,7 @@ from starlette.types import Scope
 
 import server
 from server import viser_proxy
-from server.api import controller, motion, runs, state, ws
+from server.api import controller, motion, recorder, runs, state, ws
 from server.api.convert import StateEncoder, violation_out
 from server.api.docs import install_docs
 from server.events import EventBus
@@ -218,7 +218,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_exception_handler(StageError, _stage_error)
     app.add_exception_handler(RequestValidationError, _invalid)
     app.add_exception_handler(StarletteHTTPException, _http_error)
-    for module in (state, motion, runs, ws, controller):
+    for module in (state, motion, runs, ws, controller, recorder):
         app.include_router(module.router)
     install_docs(app)
     # --- 3D view: server/viser_proxy.py ---

@@ -14,9 +14,11 @@ from __future__ import annotations
 import json
 import socket
 import struct
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from server.events import Event
 from server.snapshot import LoopStats, StateSnapshot
@@ -28,7 +30,7 @@ from server.stages import (
     SettleTimeoutError,
     StageError,
 )
-from sim.types import Pose
+from sim.types import FloatArray, Pose
 from sim.workspace import Violation
 
 COMMAND_SOCKET = "stage.sock"
@@ -36,6 +38,7 @@ HALT_SOCKET = "halt.sock"
 HALT_BYTE = b"H"
 HALT_ACK = b"K"
 MAX_FRAME = 4 * 1024 * 1024  # a run's record is the largest message; anything bigger is a bug
+MAX_BLOB = 256 * 1024 * 1024  # a whole recorder ring is ~17 MB
 _HEADER = struct.Struct(">I")
 
 
@@ -48,6 +51,30 @@ def send(sock: socket.socket, message: dict[str, Any]) -> None:
     if len(body) > MAX_FRAME:
         raise ProtocolError(f"message of {len(body)} bytes exceeds {MAX_FRAME}")
     sock.sendall(_HEADER.pack(len(body)) + body)
+
+
+@dataclass(frozen=True)
+class Blob:
+    """A reply with a binary part: ``meta`` as JSON, then ``array``'s bytes as their own frame
+    (float64, C order: a recorder window is megabytes, which JSON would make slow to build)."""
+
+    meta: dict[str, Any]
+    array: FloatArray
+
+
+def send_blob(sock: socket.socket, blob: Blob) -> None:
+    data = np.ascontiguousarray(blob.array, dtype=np.float64)
+    meta = {**blob.meta, "shape": list(data.shape)}
+    send(sock, {"ok": True, "result": meta, "blob": data.nbytes})
+    sock.sendall(_HEADER.pack(data.nbytes) + data.tobytes())
+
+
+def receive_blob(sock: socket.socket, meta: dict[str, Any]) -> FloatArray:
+    (n,) = _HEADER.unpack(_read_exact(sock, _HEADER.size))
+    if n > MAX_BLOB:
+        raise ProtocolError(f"binary frame of {n} bytes exceeds {MAX_BLOB}")
+    array: FloatArray = np.frombuffer(_read_exact(sock, n), dtype=np.float64)
+    return array.reshape(meta["shape"])
 
 
 def _read_exact(sock: socket.socket, n: int) -> bytes:

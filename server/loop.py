@@ -19,22 +19,23 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
 from server.events import EventBus
+from server.loop_api import Axis
 from server.loop_state import Command, Gate, Halt, Move, Reset, SetMode
+from server.recorder import Recorder, select
 from server.snapshot import ClockName, LatencyRing, LoopStats, StateSnapshot
 from server.stages import FaultError, NotConnectedError, Readings, SettleTimeoutError, Stage
 from sim.controller import Controller, ControllerConfig, ControllerOutput, LoopMode
 from sim.kinematics import StageKinematics
-from sim.types import Actuators, Pose
+from sim.types import Actuators, FloatArray, Pose
 from sim.workspace import Reachability
 
 log = logging.getLogger(__name__)
 
-Axis = Literal["x", "y", "gamma"]
 _STATS_EVERY = 100  # ticks between percentile updates: np.percentile is not free
 
 
@@ -74,6 +75,7 @@ class ControlLoop:
         self._stop_now = threading.Event()  # a halt asked from another thread, not yet applied
         self._params_path = params_path
         self._load_parameters()
+        self.recorder = Recorder(self.rate_hz)
         # Loop-thread state (touched only inside step(), under _step_lock).
         self._out: ControllerOutput | None = None
         self._fault: str | None = None
@@ -163,6 +165,7 @@ class ControlLoop:
             except Exception as exc:
                 self._on_fault(exc)
             self._ticks += 1
+            self._record()
             late = self._lateness_s if self.clock == "wall" else 0.0
             self._ring.add(late, time.perf_counter() - t0)
             if self._ticks % _STATS_EVERY == 0:
@@ -290,6 +293,42 @@ class ControlLoop:
                 self._gate.halted = True
             self.bus.publish("reconnected", "loop", identity=self.stage.info.identity)
             return
+
+    def _record(self) -> None:
+        """This tick's row of the recorder (``server.recorder.COLUMNS`` order)."""
+        r, out, nan3 = self._readings, self._out, _NAN3
+        setpoint = self._ctl.setpoint
+        row = [
+            r.t_s,
+            *setpoint,
+            *(setpoint if out is None else out.reference),
+            *(self._measured or nan3),
+            *(nan3 if out is None else out.pose_estimate),
+            *(r.true_pose or nan3),
+            *(nan3 if out is None else out.correction),
+            *(self._hold_um if out is None else out.targets_um),
+            *r.strain_um,
+            *(r.true_l_um or nan3),
+            *r.voltage_v,
+            *(r.probe_um or nan3),
+            float(self._ctl.mode == "closed"),
+            float(out is not None and out.on_target),
+            *(nan3 if out is None else map(float, out.on_target_axes)),
+            float(self._halted),
+            float(self._applied_move),
+        ]
+        self.recorder.add(row, self._applied_move, out is not None and out.on_target)
+
+    def recorder_window(
+        self, since_s: float | None, until_s: float | None, columns: list[str] | None
+    ) -> tuple[list[str], FloatArray]:
+        """Recorded ticks with ``t_s`` in [since_s, until_s]; ValueError for a bad column."""
+        return select(self.recorder.window(since_s, until_s), columns)
+
+    def move_trace(self, move_id: int) -> tuple[list[str], FloatArray] | None:
+        """A move from its command to on target plus a margin; None if not (or no longer) held."""
+        rows = self.recorder.move(move_id)
+        return None if rows is None else select(rows, None)
 
     # --- helpers ------------------------------------------------------------------
 
@@ -498,6 +537,7 @@ class ControlLoop:
 _HALT_APPLIED_S = 0.1
 READ_ONLY_PARAMETERS = frozenset({"jacobian", "stroke_min_um", "stroke_max_um", "rate_hz"})
 _AXIS_FIELD: dict[str, str] = {"x": "x_um", "y": "y_um", "gamma": "gamma_urad"}
+_NAN3 = (math.nan, math.nan, math.nan)
 _NO_READINGS = Readings(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None)
 _RT_PRIORITY = 10  # low among real-time priorities: above every ordinary process
 

@@ -8,15 +8,19 @@ so routes, the websocket fan-out and the 3D view never know which one they have.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
-from server.runs import RunParams
 from server.snapshot import ClockName, StateSnapshot
 from server.stages import StageInfo
 from sim.controller import LoopMode
 from sim.kinematics import StageKinematics
-from sim.types import Pose
+from sim.types import FloatArray, Pose
 from sim.workspace import Reachability
+
+if TYPE_CHECKING:
+    from server.runs import RunParams
+
+Axis = Literal["x", "y", "gamma"]
 
 
 class HasInfo(Protocol):
@@ -46,7 +50,7 @@ class LoopApi(Protocol):
 
     def request_move(self, pose: Pose, source: str) -> int: ...
 
-    def request_jog(self, axis: str, step: float, source: str) -> tuple[Pose, int]: ...
+    def request_jog(self, axis: Axis, step: float, source: str) -> tuple[Pose, int]: ...
 
     def set_mode(self, mode: LoopMode, source: str) -> None: ...
 
@@ -57,6 +61,12 @@ class LoopApi(Protocol):
     def wait_on_target(self, move_id: int, timeout_s: float) -> StateSnapshot: ...
 
     def controller_parameters(self) -> dict[str, Any]: ...
+
+    def recorder_window(
+        self, since_s: float | None, until_s: float | None, columns: list[str] | None
+    ) -> tuple[list[str], FloatArray]: ...
+
+    def move_trace(self, move_id: int) -> tuple[list[str], FloatArray] | None: ...
 
     def configure_controller(self, changes: dict[str, Any], source: str) -> dict[str, Any]: ...
 

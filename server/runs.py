@@ -11,11 +11,12 @@ from __future__ import annotations
 import logging
 import threading
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
 from server.events import EventBus
 from server.loop import ControlLoop
+from server.run_trace import TraceCollector, trace_path
 from server.snapshot import StateSnapshot
 from server.stages import FaultError, StageError
 from server.store import Store
@@ -147,6 +148,7 @@ class RunManager:
         loop = self._loop
         mode_before = loop.snapshot().mode
         status, message = "completed", None
+        trace = TraceCollector(loop)
         try:
             for mode in p.modes:
                 loop.set_mode(mode, owner)
@@ -154,6 +156,7 @@ class RunManager:
                     if cancel.is_set():
                         raise _CancelledError("cancelled by request")
                     self._visit(run_id, owner, mode, idx, desired, p, cancel.is_set)
+                    trace.pull()
         except _CancelledError as exc:
             status, message = "cancelled", str(exc)
         except StageError as exc:
@@ -164,8 +167,17 @@ class RunManager:
         finally:
             loop.release(owner)
             loop.set_mode(mode_before, owner)
+            self._save_trace(trace, run_id, p, status)
             self._store.finish_run(run_id, status, message)
             self._bus.publish("run_finished", owner, run_id=run_id, status=status, message=message)
+
+    def _save_trace(self, trace: TraceCollector, run_id: int, p: RunParams, status: str) -> None:
+        attrs = {"run_id": run_id, "kind": p.kind, "params": asdict(p), "status": status,
+                 "stage": self._loop.stage.info.kind}  # fmt: skip
+        try:
+            trace.save(trace_path(self._store.path.parent, run_id), attrs)
+        except Exception:  # the points are stored already; a lost trace must not lose them
+            log.exception("could not write the trace of run %d", run_id)
 
     def _visit(
         self,

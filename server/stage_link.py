@@ -24,13 +24,14 @@ import numpy as np
 
 from server import ipc
 from server.events import EventBus
+from server.loop_api import Axis
 from server.runs import RunParams
 from server.snapshot import ClockName, StateSnapshot
 from server.stages import NotConnectedError, StageInfo
 from sim.controller import LoopMode
 from sim.kinematics import StageKinematics
 from sim.probes import ProbeGeometry
-from sim.types import Pose
+from sim.types import FloatArray, Pose
 from sim.workspace import Reachability, StrokeRange, check
 
 log = logging.getLogger(__name__)
@@ -173,12 +174,15 @@ class StageLink:
             sock.settimeout(reply_within_s)
             ipc.send(sock, {"op": op, "args": args})
             reply = ipc.receive(sock)
+            blob = ipc.receive_blob(sock, reply["result"]) if "blob" in reply else None
         except (OSError, ConnectionError) as exc:
             sock.close()
             raise NotConnectedError(f"the stage process did not answer {op!r}: {exc}") from exc
         self._pool.put(sock)
         if not reply.get("ok"):
             raise ipc.error_from_wire(reply.get("error", {}))
+        if blob is not None:
+            return list(reply["result"]["columns"]), blob
         return reply.get("result")
 
     def snapshot(self) -> StateSnapshot:
@@ -197,7 +201,7 @@ class StageLink:
     def request_move(self, pose: Pose, source: str) -> int:
         return int(self.call("move", pose=list(pose), source=source))
 
-    def request_jog(self, axis: str, step: float, source: str) -> tuple[Pose, int]:
+    def request_jog(self, axis: Axis, step: float, source: str) -> tuple[Pose, int]:
         pose, move_id = self.call("jog", axis=axis, step=step, source=source)
         return Pose(*pose), int(move_id)
 
@@ -232,6 +236,17 @@ class StageLink:
     def configure_controller(self, changes: dict[str, Any], source: str) -> dict[str, Any]:
         result: dict[str, Any] = self.call("controller_set", changes=changes, source=source)
         return result
+
+    def recorder_window(
+        self, since_s: float | None, until_s: float | None, columns: list[str] | None
+    ) -> tuple[list[str], FloatArray]:
+        names, rows = self.call("recorder_window", since_s=since_s, until_s=until_s,
+                                columns=columns)  # fmt: skip
+        return names, rows
+
+    def move_trace(self, move_id: int) -> tuple[list[str], FloatArray] | None:
+        result = self.call("move_trace", move_id=move_id)
+        return None if result is None else (result[0], result[1])
 
     def wait_on_target(self, move_id: int, timeout_s: float) -> StateSnapshot:
         wire = self.call("wait_on_target", timeout_s + _CALL_TIMEOUT_S, move_id=move_id,

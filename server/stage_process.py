@@ -25,7 +25,7 @@ from server.runs import RunParams
 from server.settings import Settings
 from server.stage_service import StageService
 from server.stages import StageError
-from sim.types import Pose
+from sim.types import FloatArray, Pose
 
 log = logging.getLogger(__name__)
 
@@ -58,6 +58,10 @@ class StageServer:
             "run_cancel": lambda a: runs.cancel(int(a["run_id"]), a["source"]),
             "run_active": lambda a: runs.active_id,
             "controller_get": lambda a: loop.controller_parameters(),
+            "recorder_window": lambda a: _blob(
+                loop.recorder_window(a.get("since_s"), a.get("until_s"), a.get("columns"))
+            ),
+            "move_trace": lambda a: _blob(loop.move_trace(int(a["move_id"]))),
             "controller_set": lambda a: loop.configure_controller(a["changes"], a["source"]),
         }
 
@@ -138,16 +142,23 @@ class StageServer:
                     if request.get("op") == "subscribe":
                         self._stream(conn, float(request.get("hz", 100.0)))
                         return
-                    ipc.send(conn, self._reply(request))
+                    reply = self._reply(request)
+                    if isinstance(reply, ipc.Blob):
+                        ipc.send_blob(conn, reply)
+                    else:
+                        ipc.send(conn, reply)
             except (ConnectionError, OSError):
                 return  # the web process went away; the loop goes on
 
-    def _reply(self, request: dict[str, Any]) -> dict[str, Any]:
+    def _reply(self, request: dict[str, Any]) -> dict[str, Any] | ipc.Blob:
         handler = self._handlers.get(str(request.get("op")))
         if handler is None:
             return {"ok": False, "error": {"type": "ValueError", "message": "unknown op"}}
         try:
-            return {"ok": True, "result": _plain(handler(request.get("args", {})))}
+            result = handler(request.get("args", {}))
+            if isinstance(result, ipc.Blob):
+                return result
+            return {"ok": True, "result": _plain(result)}
         except (ValueError, TypeError, KeyError) as exc:
             return {"ok": False, "error": ipc.error_to_wire(ValueError(str(exc)))}
         except Exception as exc:
@@ -177,6 +188,14 @@ class StageServer:
                     "events": [e.as_dict() for e in events],
                 },
             )
+
+
+def _blob(named: tuple[list[str], FloatArray] | None) -> ipc.Blob | None:
+    """Recorder rows as a binary reply (None: no such move in the ring)."""
+    if named is None:
+        return None
+    names, rows = named
+    return ipc.Blob({"columns": names}, rows)
 
 
 def _plain(value: Any) -> Any:

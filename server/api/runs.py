@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, HTTPException, Path
-from fastapi.responses import PlainTextResponse
+from fastapi.responses import FileResponse, PlainTextResponse
 
 from server.api.deps import ClientDep, RunsDep, StoreDep
 from server.api.schemas import (
@@ -17,6 +17,7 @@ from server.api.schemas import (
     RunOut,
     RunSummaryOut,
 )
+from server.run_trace import trace_path
 from server.runs import RunParams, mean_abs_errors
 from server.store import RunRecord, Store
 from sim import paper
@@ -97,6 +98,20 @@ def run_csv(run_id: RunId, store: StoreDep) -> PlainTextResponse:
         media_type="text/csv",
         headers={"Content-Disposition": f'attachment; filename="run-{run_id}.csv"'},
     )
+
+
+@router.get(
+    "/{run_id}/trace.h5",
+    response_class=FileResponse,
+    responses={200: {"content": {"application/x-hdf5": {}}}, **_NOT_FOUND},
+)
+def run_trace(run_id: RunId, store: StoreDep) -> FileResponse:
+    """The run's servo-rate trace as HDF5: group ``trace``, one dataset per unit-named column."""
+    _record(store, run_id)
+    path = trace_path(store.path.parent, run_id)
+    if not path.is_file():
+        raise HTTPException(404, f"run {run_id} has no trace (yet): it is written when it ends")
+    return FileResponse(path, media_type="application/x-hdf5", filename=f"run-{run_id}.h5")
 
 
 @router.post("/{run_id}/cancel", response_model=AckOut, responses=_NOT_FOUND)

@@ -122,3 +122,33 @@ def test_unknown_run_is_404(client: TestClient) -> None:
     assert client.get("/api/runs/42").status_code == 404
     assert client.get("/api/runs/42/csv").status_code == 404
     assert client.post("/api/runs/42/cancel").status_code == 404
+
+
+def test_a_run_keeps_its_full_trace_as_hdf5(client: TestClient, tmp_path: Any) -> None:
+    import h5py
+
+    run_id = client.post("/api/runs", json={"n": 2, "seed": 1, "loop": "both"}).json()["id"]
+    body = _wait_finished(client, run_id)
+    assert body["status"] == "completed"
+    r = client.get(f"/api/runs/{run_id}/trace.h5")
+    assert r.status_code == 200
+    assert r.headers["content-type"] == "application/x-hdf5"
+    path = tmp_path / "downloaded.h5"
+    path.write_bytes(r.content)
+    with h5py.File(path) as f:
+        trace = f["trace"]
+        t = np.asarray(trace["t_s"])
+        assert np.allclose(np.diff(t), 1e-3)  # every tick of the run, at the loop rate
+        closed = np.asarray(trace["closed_loop_bool"])
+        assert closed[0] == 0.0
+        assert closed[-1] == 1.0  # the open points, then the closed ones
+        assert f.attrs["run_id"] == run_id
+        assert f.attrs["stage"] == "sim"
+        assert '"seed": 1' in f.attrs["params"]
+        last = [body["points"][-1]["desired"][k] for k in FIELDS]
+        setpoint = [np.asarray(trace[f"setpoint_{k}"])[-1] for k in FIELDS]
+        assert_allclose(setpoint, last)
+
+
+def test_a_trace_of_an_unknown_run_is_404(client: TestClient) -> None:
+    assert client.get("/api/runs/77/trace.h5").status_code == 404

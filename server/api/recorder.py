@@ -1,0 +1,84 @@
+"""The data recorder: a move's step response, and any window of the last minute of ticks."""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from typing import Annotated, Any
+
+import numpy as np
+from fastapi import APIRouter, HTTPException, Path, Query
+from fastapi.responses import PlainTextResponse, Response
+from starlette.concurrency import run_in_threadpool
+
+from server.api.deps import LoopDep
+from sim.types import FloatArray
+
+router = APIRouter(prefix="/api", tags=["recorder"])
+
+MAX_ROWS = 20_000  # more rows than this come decimated (every n-th tick)
+
+
+def _columns(names: list[str], rows: FloatArray) -> dict[str, list[float | None]]:
+    """Column lists for JSON: NaN (a sensor that is absent, a term not yet defined) is null."""
+    return {
+        name: [None if math.isnan(v) else v for v in rows[:, i].tolist()]
+        for i, name in enumerate(names)
+    }
+
+
+def _csv(names: list[str], rows: FloatArray) -> str:
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(names)
+    writer.writerows(["" if math.isnan(v) else repr(v) for v in row] for row in rows.tolist())
+    return out.getvalue()
+
+
+@router.get("/moves/{move_id}/trace")
+async def move_trace(move_id: Annotated[int, Path(ge=1, le=2**62)], loop: LoopDep) -> Any:
+    """A move's recorded ticks, from its command to on target plus 20 ms (at most 2 s)."""
+    found = await run_in_threadpool(loop.move_trace, move_id)
+    if found is None:
+        raise HTTPException(404, f"move {move_id} is not in the recorder (the last 60 s)")
+    names, rows = found
+    settled = bool(len(rows)) and bool(np.nanmax(rows[:, names.index("on_target_bool")]) > 0.5)
+    return {
+        "move_id": move_id,
+        "rate_hz": loop.rate_hz,
+        "settled": settled,
+        "columns": _columns(names, rows),
+    }
+
+
+@router.get("/recorder", response_model=None, responses={200: {"content": {"text/csv": {}}}})
+async def recorder(
+    loop: LoopDep,
+    since_s: Annotated[float | None, Query(allow_inf_nan=False, description="loop time, s")] = None,
+    until_s: Annotated[float | None, Query(allow_inf_nan=False, description="loop time, s")] = None,
+    columns: Annotated[str | None, Query(max_length=4000, description="comma-separated")] = None,
+    format: Annotated[str, Query(pattern="^(json|csv)$")] = "json",
+) -> Response | dict[str, Any]:
+    """Recorded ticks with ``t_s`` in [since_s, until_s], as JSON columns or CSV."""
+    wanted = [c.strip() for c in columns.split(",") if c.strip()] if columns else None
+    if wanted is not None and "t_s" not in wanted:
+        wanted = ["t_s", *wanted]
+    try:
+        names, rows = await run_in_threadpool(loop.recorder_window, since_s, until_s, wanted)
+    except ValueError as exc:
+        raise HTTPException(422, str(exc)) from exc
+    every = max(1, math.ceil(len(rows) / MAX_ROWS))
+    rows = rows[::every]
+    if format == "csv":
+        body = await run_in_threadpool(_csv, names, rows)
+        return PlainTextResponse(
+            body,
+            media_type="text/csv",
+            headers={"Content-Disposition": 'attachment; filename="recorder.csv"'},
+        )
+    return {
+        "rate_hz": loop.rate_hz / every,
+        "decimation": every,
+        "columns": await run_in_threadpool(_columns, names, rows),
+    }

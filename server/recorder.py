@@ -1,0 +1,135 @@
+"""The servo-rate data recorder: the last minute of every tick, in the stage process.
+
+Like a PI controller's data recorder (``DRC``/``DRR?``), but for the console's own loop:
+one row per tick in a fixed ring (numpy, preallocated: a tick costs one row copy), with
+every column named for its unit. Moves are indexed by the tick their command was applied
+and the tick they came on target, so a move's step response is a slice of the ring.
+Reads copy under a lock the loop thread holds only for its row write.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.types import FloatArray
+
+_AXES = ("x_um", "y_um", "gamma_urad")
+_PZT = ("l1", "l2", "l3")
+
+
+def _pose_cols(prefix: str) -> tuple[str, ...]:
+    return tuple(f"{prefix}_{a}" for a in _AXES)
+
+
+COLUMNS: tuple[str, ...] = (
+    "t_s",
+    *_pose_cols("setpoint"),
+    *_pose_cols("reference"),
+    *_pose_cols("measured"),
+    *_pose_cols("estimate"),
+    *_pose_cols("true"),
+    *_pose_cols("correction"),
+    *(f"target_{p}_um" for p in _PZT),
+    *(f"strain_{p}_um" for p in _PZT),
+    *(f"true_{p}_um" for p in _PZT),
+    *(f"voltage_{p}_v" for p in _PZT),
+    *(f"probe{i}_um" for i in (1, 2, 3)),
+    "closed_loop_bool",
+    "on_target_bool",
+    *(f"on_target_{a.split('_')[0]}_bool" for a in _AXES),
+    "halted_bool",
+    "move_id_int",
+)
+INDEX = {name: i for i, name in enumerate(COLUMNS)}
+MOVE_MARGIN_S = 0.02  # a move's trace runs this long past on target
+MOVE_LONGEST_S = 2.0  # and never longer than this when it does not settle
+
+
+@dataclass
+class _Move:
+    first_tick: int
+    settled_tick: int | None = None
+
+
+class Recorder:
+    """A ring of ``seconds`` at ``rate_hz`` of the columns in ``COLUMNS``."""
+
+    def __init__(self, rate_hz: float, seconds: float = 60.0) -> None:
+        if not (rate_hz > 0 and seconds > 0):
+            raise ValueError("require rate_hz > 0 and seconds > 0")
+        self.rate_hz = rate_hz
+        self.size = round(rate_hz * seconds)
+        self._ring: FloatArray = np.full((self.size, len(COLUMNS)), np.nan)
+        self._n = 0  # rows written so far
+        self._lock = threading.Lock()
+        self._moves: dict[int, _Move] = {}
+        self._open_move = 0
+
+    def add(self, row: list[float], move_id: int, on_target: bool) -> None:
+        """One tick's row (``COLUMNS`` order), from the loop thread."""
+        with self._lock:
+            self._ring[self._n % self.size] = row
+            tick = self._n
+            self._n += 1
+        if move_id != self._open_move:
+            self._moves[move_id] = _Move(tick)
+            self._open_move = move_id
+            self._forget_old()
+        move = self._moves.get(move_id)
+        if move is not None and on_target and move.settled_tick is None:
+            move.settled_tick = tick
+
+    def _forget_old(self) -> None:
+        oldest = self._n - self.size
+        for mid in [m for m, mv in self._moves.items() if mv.first_tick < oldest]:
+            del self._moves[mid]
+
+    def _rows(self, first: int, last: int) -> FloatArray:
+        """Rows of ticks ``first..last`` (inclusive, clipped to what the ring still holds)."""
+        with self._lock:
+            first = max(first, self._n - self.size, 0)
+            last = min(last, self._n - 1)
+            if last < first:
+                return np.empty((0, len(COLUMNS)))
+            idx = np.arange(first, last + 1) % self.size
+            return self._ring[idx].copy()
+
+    def window(self, since_s: float | None, until_s: float | None) -> FloatArray:
+        """Rows whose ``t_s`` lies in [since_s, until_s] (None: the ring's ends)."""
+        with self._lock:
+            n = self._n
+        rows = self._rows(n - self.size, n - 1)
+        t = rows[:, 0]
+        keep = np.ones(len(t), dtype=bool)
+        if since_s is not None:
+            keep &= t >= since_s
+        if until_s is not None:
+            keep &= t <= until_s
+        return rows[keep]
+
+    def move(self, move_id: int) -> FloatArray | None:
+        """The move's rows: from the tick it was applied to on target plus the margin."""
+        move = self._moves.get(move_id)
+        if move is None:
+            return None
+        margin = round(MOVE_MARGIN_S * self.rate_hz)
+        longest = round(MOVE_LONGEST_S * self.rate_hz)
+        end = move.settled_tick + margin if move.settled_tick is not None else self._n
+        end = min(end, move.first_tick + longest)
+        return self._rows(move.first_tick, end)
+
+    def settled(self, move_id: int) -> bool | None:
+        move = self._moves.get(move_id)
+        return None if move is None else move.settled_tick is not None
+
+
+def select(rows: FloatArray, columns: list[str] | None) -> tuple[list[str], FloatArray]:
+    """The named columns of ``rows`` (all when None); raises ValueError for an unknown name."""
+    names = columns if columns else list(COLUMNS)
+    unknown = [c for c in names if c not in INDEX]
+    if unknown:
+        raise ValueError(f"unknown recorder column(s): {', '.join(unknown)}")
+    return names, rows[:, [INDEX[c] for c in names]]
