@@ -197,8 +197,13 @@ class ControlLoop:
         self._out = out
 
     def _read(self, r: Readings) -> None:
-        """Keep the readings, and the pose the probes give (the one kinematics object)."""
+        """Keep the readings, and the pose the probes give (the one kinematics object).
+
+        A device-reported error faults the loop (halted, refusing motion until a reset),
+        with its code and text in the fault that health and the API report."""
         self._readings = r
+        if r.device_error is not None:
+            raise r.device_error
         self._measured = (
             None if r.probe_um is None else self.kinematics.pose_from_probes(r.probe_um)
         )

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ from numpy.testing import assert_allclose
 
 from server.events import EventBus
 from server.loop import ControlLoop
-from server.stages import FaultError, LimitError, NotConnectedError, Readings
+from server.stages import DeviceError, FaultError, LimitError, NotConnectedError, Readings
 from server.stages.sim import SimStage
 from sim.controller import Controller, ControllerConfig
 from sim.kinematics import StageKinematics
@@ -226,3 +227,28 @@ def test_starts_disconnected_refuses_with_503_reconnects_by_itself_then_resets()
     assert snap.connected
     assert snap.fault is None
     loop.wait_on_target(loop.request_move(POSE, "test"), 1.0)
+
+
+class ErringStage(SimStage):
+    """A device that reports an error code with its readings (a GCS controller's ERR?)."""
+
+    def __init__(self) -> None:
+        super().__init__(seed=4)
+        self.error: DeviceError | None = None
+
+    def exchange(self, targets_um: Actuators | None, dt_s: float) -> Readings:
+        r = super().exchange(targets_um, dt_s)
+        return r if self.error is None else replace(r, device_error=self.error)
+
+
+def test_a_device_error_faults_with_its_code_and_text() -> None:
+    stage = ErringStage()
+    loop = make_loop(stage)
+    loop.advance(0.01)
+    stage.error = DeviceError(302, "Voltage out of limits", "MOV")
+    snap = loop.step()
+    assert snap.fault is not None
+    assert "302" in snap.fault
+    assert "Voltage out of limits" in snap.fault
+    with pytest.raises(FaultError):
+        loop.request_move(POSE, "test")
