@@ -38,6 +38,10 @@ _SCALARS = (
 )
 
 
+class UnstableConfigError(ValueError):
+    """A parameter set whose discrete closed-loop poles are not all inside the unit circle."""
+
+
 def _default_jacobian() -> FloatArray:
     return paper.JACOBIAN_EXPERIMENTAL.copy()
 
@@ -113,7 +117,7 @@ class ControllerConfig:
             object.__setattr__(self, name, values)
         radius = self.closed_loop_radius()
         if not radius < 1.0:
-            raise ValueError(
+            raise UnstableConfigError(
                 f"unstable outer loop: a closed-loop pole at |z| = {radius:.3f} "
                 f"(ki_per_s {self.ki_per_s:g} at {self.rate_hz:g} Hz, servo lag "
                 f"{self.servo_lag_s:g} s, Jacobian mismatch ±{self.mismatch_ratio:g})"

@@ -13,10 +13,13 @@ from fastapi.responses import PlainTextResponse, Response
 from starlette.concurrency import run_in_threadpool
 
 from server.api.deps import LoopDep
+from server.recorder import COLUMNS
 from sim.types import FloatArray
 
 router = APIRouter(prefix="/api", tags=["recorder"])
 
+_NAME = "(" + "|".join(COLUMNS) + ")"
+_COLUMNS_PATTERN = f"^{_NAME}(,{_NAME})*$"
 MAX_ROWS = 20_000  # more rows than this come decimated (every n-th tick)
 
 
@@ -36,7 +39,7 @@ def _csv(names: list[str], rows: FloatArray) -> str:
     return out.getvalue()
 
 
-@router.get("/moves/{move_id}/trace")
+@router.get("/moves/{move_id}/trace", responses={404: {"description": "not in the last 60 s"}})
 async def move_trace(move_id: Annotated[int, Path(ge=1, le=2**62)], loop: LoopDep) -> Any:
     """A move's recorded ticks, from its command to on target plus 20 ms (at most 2 s)."""
     found = await run_in_threadpool(loop.move_trace, move_id)
@@ -57,7 +60,9 @@ async def recorder(
     loop: LoopDep,
     since_s: Annotated[float | None, Query(allow_inf_nan=False, description="loop time, s")] = None,
     until_s: Annotated[float | None, Query(allow_inf_nan=False, description="loop time, s")] = None,
-    columns: Annotated[str | None, Query(max_length=4000, description="comma-separated")] = None,
+    columns: Annotated[
+        str | None, Query(max_length=4000, pattern=_COLUMNS_PATTERN, description="comma-separated")
+    ] = None,
     format: Annotated[str, Query(pattern="^(json|csv)$")] = "json",
 ) -> Response | dict[str, Any]:
     """Recorded ticks with ``t_s`` in [since_s, until_s], as JSON columns or CSV."""

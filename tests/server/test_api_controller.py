@@ -30,22 +30,39 @@ def test_put_changes_applies_logs_and_persists(client: TestClient, tmp_path: Pat
 
 
 @pytest.mark.parametrize(
-    ("changes", "why"),
+    ("changes", "status", "why"),
     [
-        ({"ki_per_s": 1e9}, "pole"),
-        ({"jacobian": 1.0}, "set by the stage"),
-        ({"stroke_max_um": 20.0}, "set by the stage"),
-        ({"kii_per_s": 1.0}, "unknown"),
-        ({"ki_per_s": "300"}, ""),
-        ({"ki_per_s": True}, ""),
-        ({}, "at least one"),
+        ({"ki_per_s": 1e9}, 409, "pole"),
+        ({"jacobian": 1.0}, 422, "jacobian"),
+        ({"stroke_max_um": 20.0}, 422, "stroke_max_um"),
+        ({"kii_per_s": 1.0}, 422, "kii_per_s"),
+        ({"ki_per_s": "300"}, 422, "ki_per_s"),
+        ({"ki_per_s": True}, 422, "ki_per_s"),
+        ({"ki_per_s": -1.0}, 422, "ki_per_s"),
+        ({"mismatch_ratio": 1.0}, 422, "mismatch_ratio"),
     ],
 )
 def test_bad_sets_are_refused_and_nothing_changes(
-    client: TestClient, changes: dict[str, object], why: str
+    client: TestClient, changes: dict[str, object], status: int, why: str
 ) -> None:
     before = client.get("/api/controller").json()
     r = client.put("/api/controller", json=changes)
-    assert r.status_code == 422
+    assert r.status_code == status
     assert why in r.text
     assert client.get("/api/controller").json() == before
+
+
+def test_the_schema_names_every_tunable_parameter() -> None:
+    from server.api.controller import ControllerIn
+    from server.loop import READ_ONLY_PARAMETERS
+    from sim.controller_config import ControllerConfig
+
+    tunable = set(ControllerConfig().to_dict()) - READ_ONLY_PARAMETERS
+    assert set(ControllerIn.model_fields) == tunable
+
+
+def test_an_empty_change_set_changes_nothing(client: TestClient) -> None:
+    before = client.get("/api/controller").json()
+    r = client.put("/api/controller", json={})
+    assert r.status_code == 200
+    assert r.json() == before
