@@ -19,6 +19,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "server.cli.experiment",
     "server.cli.serve",
     "server.cli.health",
+    "server.cli.emulate",
 )
 
 

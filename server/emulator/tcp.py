@@ -1,0 +1,188 @@
+"""The emulator's TCP server: one client at a time, as an E-7xx controller has it.
+
+A second connection while one is open is accepted and closed at once (the client sees the
+link close rather than a silent socket). Each client gets a reader thread, which splits
+the byte stream into lines and single-byte commands and runs #24 at once, and a worker
+thread, which executes the rest in order and applies the faults (latency, dropped
+answers, disconnect). The controller's state outlives a connection: a client that
+reconnects finds the targets it left.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import queue
+import socket
+import threading
+
+from server.emulator.device import EmulatedController
+from server.gcs.framing import ENCODING, MAX_LINE_BYTES, SINGLE_BYTES, STOP_BYTE
+
+log = logging.getLogger(__name__)
+MAX_COMMAND_BYTES = 1024  # a longer line is refused with error 3
+_EOF = object()
+
+
+def encode_answer(lines: list[str]) -> bytes:
+    """Answer lines as GCS frames them: every line but the last ends in space + LF."""
+    return (" \n".join(lines) + "\n").encode(ENCODING, errors="replace")
+
+
+class Session:
+    """One connected client: reader and worker threads around the shared controller."""
+
+    def __init__(self, sock: socket.socket, device: EmulatedController) -> None:
+        self.sock = sock
+        self.device = device
+        self.closed = threading.Event()
+        self._queue: queue.Queue[object] = queue.Queue()
+        self._reader = threading.Thread(target=self._read, name="emulator-reader", daemon=True)
+        self._worker = threading.Thread(target=self._work, name="emulator-worker", daemon=True)
+
+    def start(self) -> None:
+        self._reader.start()
+        self._worker.start()
+
+    def close(self) -> None:
+        if self.closed.is_set():
+            return
+        self.closed.set()
+        with contextlib.suppress(OSError):
+            self.sock.shutdown(socket.SHUT_RDWR)
+        self.sock.close()
+        self._queue.put(_EOF)
+
+    def join(self, timeout_s: float) -> None:
+        for t in (self._reader, self._worker):
+            if t.is_alive() and t is not threading.current_thread():
+                t.join(timeout_s)
+
+    # ----- reader: bytes to commands -----
+    def _read(self) -> None:
+        pending = bytearray()
+        while not self.closed.is_set():
+            try:
+                data = self.sock.recv(65_536)
+            except OSError:
+                break
+            if not data:
+                break
+            for byte in data:
+                if byte in SINGLE_BYTES:
+                    if byte == STOP_BYTE:
+                        self.device.emergency_stop()  # at once, ahead of queued answers
+                    self._queue.put(byte)
+                elif byte == 0x0A:
+                    self._queue.put(bytes(pending))
+                    pending.clear()
+                elif len(pending) <= MAX_LINE_BYTES:
+                    pending.append(byte)
+        self.close()
+
+    # ----- worker: commands to answers -----
+    def _work(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is _EOF or self.closed.is_set():
+                return
+            with self.device.servo.lock:
+                cut = self.device.faults.take_disconnect()
+            if cut:
+                log.info("fault injection: disconnecting the client")
+                self.close()
+                return
+            answer = self._execute(item)
+            if answer is None:
+                continue
+            with self.device.servo.lock:
+                drop = self.device.faults.take_drop()
+                latency_s = self.device.faults.latency_s
+            if drop:
+                log.info("fault injection: answer dropped")
+                continue
+            if latency_s > 0 and self.closed.wait(latency_s):
+                return
+            try:
+                self.sock.sendall(answer)
+            except OSError:
+                self.close()
+                return
+
+    def _execute(self, item: object) -> bytes | None:
+        if isinstance(item, int):
+            if item == STOP_BYTE:
+                return None  # already executed by the reader
+            raw = self.device.execute_byte(item)
+            return None if raw is None else raw + b"\n"
+        assert isinstance(item, bytes)
+        if len(item) > MAX_COMMAND_BYTES:
+            with self.device.servo.lock:
+                self.device.error = 3
+            return None
+        lines = self.device.execute(item.decode(ENCODING, errors="replace"))
+        return None if lines is None else encode_answer(lines)
+
+
+class EmulatorServer:
+    """Listens on ``host:port`` (port 0 picks a free one: read ``.port``) for one client."""
+
+    def __init__(self, device: EmulatedController, host: str = "127.0.0.1", port: int = 50000):
+        self.device = device
+        self.host = host
+        self.requested_port = port
+        self.port = port
+        self.session: Session | None = None
+        self.connections = 0
+        self._listener: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self._stopping = threading.Event()
+
+    def start(self) -> None:
+        """Start the controller's servo and listen; returns once the port is bound."""
+        listener = socket.socket(socket.AF_INET6 if ":" in self.host else socket.AF_INET)
+        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        listener.bind((self.host, self.requested_port))
+        listener.listen(4)
+        self.port = listener.getsockname()[1]
+        self._listener = listener
+        self.device.start()
+        self._thread = threading.Thread(target=self._accept, name="emulator-accept", daemon=True)
+        self._thread.start()
+        log.info("E-727 emulator listening on %s:%d", self.host, self.port)
+
+    def stop(self) -> None:
+        """Close the client and the listener, stop the servo (as a power-off would)."""
+        self._stopping.set()
+        if self._listener is not None:
+            with contextlib.suppress(OSError):
+                self._listener.shutdown(socket.SHUT_RDWR)
+            self._listener.close()
+        if self.session is not None:
+            self.session.close()
+            self.session.join(2.0)
+        if self._thread is not None:
+            self._thread.join(2.0)
+        self.device.stop()
+
+    def drop_client(self) -> None:
+        """Cut the present client's link (as a pulled cable would)."""
+        if self.session is not None:
+            self.session.close()
+
+    def _accept(self) -> None:
+        assert self._listener is not None
+        while not self._stopping.is_set():
+            try:
+                sock, peer = self._listener.accept()
+            except OSError:
+                return
+            if self.session is not None and not self.session.closed.is_set():
+                log.warning("refusing a second connection from %s: one client at a time", peer)
+                sock.close()
+                continue
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.connections += 1
+            log.info("client %s connected", peer)
+            self.session = Session(sock, self.device)
+            self.session.start()

@@ -1,0 +1,237 @@
+"""One serialised TCP connection to a GCS 2.0 controller.
+
+Every request/answer transaction holds ``_io_lock``, so the connection is shared safely
+by threads and answers never interleave. Sending takes a second, short ``_send_lock``
+only around ``sendall``: the out-of-band stop (#24, no answer) needs that lock alone, so
+it goes out at once even while another thread is blocked reading an answer.
+
+A transaction may carry several lines at once (pipelining: set commands and queries back
+to back, then their answers in order); it costs one round trip, not one per line. A query
+that gets no answer in time (an unknown query, a dropped answer) is followed by ``ERR?``:
+a stored error becomes its typed exception, none an ``AnswerTimeoutError``; an answer
+that then fails to parse means the stream is out of step, and the link is closed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import socket
+import threading
+import time
+from collections.abc import Sequence
+from typing import NoReturn
+
+from server.gcs.errors import AnswerTimeoutError, LinkError, ProtocolError, controller_error
+from server.gcs.framing import (
+    READY_BYTE,
+    SINGLE_BYTES,
+    STOP_BYTE,
+    AnswerBuffer,
+    encode_command,
+    parse_int,
+)
+
+log = logging.getLogger(__name__)
+ERR_QUERY = b"ERR?\n"
+_RECV_BYTES = 65_536
+
+
+def parse_address(address: str, default_port: int = 50000) -> tuple[str, int]:
+    """``HOST:PORT`` (or ``HOST``, port 50000) as a (host, port) pair; IPv6 in brackets."""
+    text = address.strip()
+    if not text:
+        raise ValueError("empty controller address")
+    if text.startswith("["):
+        host, _, rest = text[1:].partition("]")
+        port_text = rest[1:] if rest.startswith(":") else ""
+    elif text.count(":") == 1:
+        host, _, port_text = text.partition(":")
+    else:
+        host, port_text = text, ""
+    if not host:
+        raise ValueError(f"no host in controller address {address!r}")
+    if not port_text:
+        return host, default_port
+    if not port_text.isdigit() or not 1 <= int(port_text) <= 65535:
+        raise ValueError(f"bad port in controller address {address!r}")
+    return host, int(port_text)
+
+
+class Connection:
+    """A GCS 2.0 link over TCP; ``connect()`` does the I/O, never the constructor."""
+
+    def __init__(self, host: str, port: int = 50000, timeout_s: float = 2.0) -> None:
+        if not timeout_s > 0:
+            raise ValueError("require timeout_s > 0")
+        self.host = host
+        self.port = port
+        self.timeout_s = timeout_s
+        self.drain_s = min(0.05, timeout_s / 4)  # late bytes discarded before ERR?
+        self._sock: socket.socket | None = None
+        self._buf = AnswerBuffer()
+        self._io_lock = threading.Lock()
+        self._send_lock = threading.Lock()
+        self.round_trips = 0  # transactions that waited for an answer
+
+    # ----- the link -----
+    @property
+    def connected(self) -> bool:
+        return self._sock is not None
+
+    def connect(self) -> None:
+        """Open the TCP link (TCP_NODELAY, timeouts); raises ``LinkError``."""
+        self.close()
+        try:
+            sock = socket.create_connection((self.host, self.port), timeout=self.timeout_s)
+        except OSError as exc:
+            raise LinkError(
+                f"cannot reach the controller at {self.host}:{self.port}: {exc}"
+            ) from exc
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        sock.settimeout(self.timeout_s)
+        with self._io_lock:
+            self._buf.clear()
+            self._sock = sock
+
+    def close(self) -> None:
+        """Close the link (idempotent, from any thread)."""
+        sock, self._sock = self._sock, None
+        if sock is None:
+            return
+        with contextlib.suppress(OSError):
+            sock.shutdown(socket.SHUT_RDWR)
+        sock.close()
+
+    def _live(self) -> socket.socket:
+        sock = self._sock
+        if sock is None:
+            raise LinkError(f"not connected to {self.host}:{self.port}")
+        return sock
+
+    def _broken(self, why: str) -> LinkError:
+        self.close()
+        return LinkError(f"link to {self.host}:{self.port} lost: {why}")
+
+    # ----- sending -----
+    def _send(self, data: bytes) -> None:
+        sock = self._live()
+        with self._send_lock:
+            try:
+                sock.sendall(data)
+            except OSError as exc:
+                raise self._broken(str(exc)) from exc
+
+    def stop_all(self) -> None:
+        """#24: stop all motion now, out of band (no answer; leaves error 10)."""
+        self._send(bytes([STOP_BYTE]))
+
+    # ----- transactions -----
+    def write(self, lines: Sequence[bytes]) -> None:
+        """Send set commands (no answer is read; errors stay stored for ``ERR?``)."""
+        with self._io_lock:
+            self._send(b"".join(lines))
+
+    def transact(self, lines: Sequence[bytes], n_answers: int) -> list[list[str]]:
+        """Send ``lines`` in one write, then read ``n_answers`` answers in order."""
+        what = b"".join(lines)
+        with self._io_lock:
+            self._send(what)
+            self.round_trips += 1
+            return self._read_answers(n_answers, what)
+
+    def query(self, line: bytes) -> list[str]:
+        """One query, one answer (its lines)."""
+        return self.transact([line], 1)[0]
+
+    def single_byte(self, code: int) -> bytes:
+        """A single-byte query (#5, #7, #9): the raw answer line, LF stripped."""
+        if code not in SINGLE_BYTES or code == STOP_BYTE:
+            raise ValueError(f"#{code} is not a single-byte query")
+        with self._io_lock:
+            self._send(bytes([code]))
+            self.round_trips += 1
+            deadline = time.monotonic() + self.timeout_s
+            try:
+                while (line := self._buf.next_raw_line()) is None:
+                    self._recv(deadline, bytes([code]))
+            except TimeoutError:
+                self._after_timeout(f"#{code}")
+            return line[:-1].rstrip(b" ")
+
+    def ready(self) -> bool:
+        """#7: True when the controller answers 0xB1 (ready)."""
+        return self.single_byte(READY_BYTE) == bytes([0xB1])
+
+    def error_code(self) -> int:
+        """``ERR?``: the stored error (0 for none); reading it clears it."""
+        return parse_int(self.query(ERR_QUERY)[0], "ERR?")
+
+    def command(self, mnemonic: str, args: Sequence[object] = ()) -> None:
+        """A set command followed by ``ERR?`` in the same write: one round trip, checked."""
+        line = encode_command(mnemonic, args)
+        code = parse_int(self.transact([line, ERR_QUERY], 1)[0][0], "ERR?")
+        if code:
+            raise controller_error(code, line.decode("cp1252").strip())
+
+    # ----- reading -----
+    def _recv(self, deadline: float, command: bytes) -> None:
+        sock = self._live()
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise TimeoutError
+        sock.settimeout(remaining)
+        try:
+            data = sock.recv(_RECV_BYTES)
+        except TimeoutError:
+            raise
+        except OSError as exc:
+            raise self._broken(str(exc)) from exc
+        if not data:
+            raise self._broken("closed by the controller")
+        self._buf.feed(data)
+
+    def _read_answers(self, n: int, command: bytes) -> list[list[str]]:
+        answers: list[list[str]] = []
+        deadline = time.monotonic() + self.timeout_s
+        try:
+            while len(answers) < n:
+                answer = self._buf.next_answer()
+                if answer is None:
+                    self._recv(deadline, command)
+                else:
+                    answers.append(answer)
+        except TimeoutError:
+            self._after_timeout(command.decode("cp1252", errors="replace").strip())
+        except ProtocolError as exc:
+            raise self._broken(str(exc)) from exc
+        return answers
+
+    def _after_timeout(self, command: str) -> NoReturn:
+        """No answer in time: discard late bytes, ask ``ERR?``, raise what it says."""
+        self._drain()
+        try:
+            self._send(ERR_QUERY)
+            self.round_trips += 1
+            lines = self._read_plain_answer()
+            code = parse_int(lines[0], "ERR?")
+        except (TimeoutError, ProtocolError) as exc:
+            raise self._broken(f"no trustworthy answer after a timeout on {command!r}") from exc
+        if code:
+            raise controller_error(code, command)
+        raise AnswerTimeoutError(command, self.timeout_s)
+
+    def _read_plain_answer(self) -> list[str]:
+        deadline = time.monotonic() + self.timeout_s
+        while (answer := self._buf.next_answer()) is None:
+            self._recv(deadline, ERR_QUERY)
+        return answer
+
+    def _drain(self) -> None:
+        deadline = time.monotonic() + self.drain_s
+        try:
+            while True:
+                self._recv(deadline, b"")
+        except TimeoutError:
+            pass
+        self._buf.clear()
