@@ -19,7 +19,7 @@ import logging
 import socket
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import NoReturn
 
 from server.gcs.errors import AnswerTimeoutError, LinkError, ProtocolError, controller_error
@@ -114,17 +114,29 @@ class Connection:
         return LinkError(f"link to {self.host}:{self.port} lost: {why}")
 
     # ----- sending -----
-    def _send(self, data: bytes) -> None:
+    def _send(self, data: bytes | Callable[[], bytes]) -> None:
+        """Write under the send lock; a callable builds the bytes while the lock is held."""
         sock = self._live()
         with self._send_lock:
+            payload = data() if callable(data) else data
             try:
-                sock.sendall(data)
+                sock.sendall(payload)
             except OSError as exc:
                 raise self._broken(str(exc)) from exc
 
-    def stop_all(self) -> None:
-        """#24: stop all motion now, out of band (no answer; leaves error 10)."""
-        self._send(bytes([STOP_BYTE]))
+    def stop_all(self, before: Callable[[], None] | None = None) -> None:
+        """#24: stop all motion now, out of band (no answer; leaves error 10).
+
+        ``before`` runs under the send lock just before the byte goes out: a caller's
+        latch set there is ordered against any ``transact_built`` write.
+        """
+
+        def payload() -> bytes:
+            if before is not None:
+                before()
+            return bytes([STOP_BYTE])
+
+        self._send(payload)
 
     # ----- transactions -----
     def write(self, lines: Sequence[bytes]) -> None:
@@ -134,11 +146,22 @@ class Connection:
 
     def transact(self, lines: Sequence[bytes], n_answers: int) -> list[list[str]]:
         """Send ``lines`` in one write, then read ``n_answers`` answers in order."""
-        what = b"".join(lines)
+        return self.transact_built(lambda: (lines, n_answers))
+
+    def transact_built(self, build: Callable[[], tuple[Sequence[bytes], int]]) -> list[list[str]]:
+        """As ``transact``, with the lines and the number of answers they get built by
+        ``build`` under the send lock (so a latch set in ``stop_all`` is ordered with it)."""
+        sent: list[tuple[bytes, int]] = []
+
+        def payload() -> bytes:
+            lines, n = build()
+            sent.append((b"".join(lines), n))
+            return sent[0][0]
+
         with self._io_lock:
-            self._send(what)
+            self._send(payload)
             self.round_trips += 1
-            return self._read_answers(n_answers, what)
+            return self._read_answers(sent[0][1], sent[0][0])
 
     def query(self, line: bytes) -> list[str]:
         """One query, one answer (its lines)."""

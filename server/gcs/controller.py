@@ -26,6 +26,7 @@ from server.gcs.framing import (
 from server.gcs.recorder import RecordedData, parse_drr
 
 T = TypeVar("T")
+T_co = TypeVar("T_co", covariant=True)
 
 SERVO_CYCLE = "0x0E000200"  # servo update time, s
 ON_TARGET_TOLERANCE = "0x07000900"  # µm
@@ -34,11 +35,11 @@ STOPPED = 10  # the error STP and #24 leave
 
 
 @dataclass(frozen=True)
-class Query(Generic[T]):
+class Query(Generic[T_co]):
     """One GCS query line and the parser of its answer."""
 
     line: bytes
-    parse: Callable[[list[str]], T]
+    parse: Callable[[list[str]], T_co]
 
 
 def _per_key(
