@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import Counter
 from collections.abc import Callable
 
 import numpy as np
@@ -105,6 +106,7 @@ class EmulatedController:
         self._last_input: dict[str, float] = {}
         self.error = 0
         self.commands = 0
+        self.counts: Counter[str] = Counter()  # commands executed, by mnemonic (#5 as "#5")
         self._queries: dict[str, Callable[[list[str]], list[str]]] = {
             "*IDN?": lambda a: [IDN],
             "ERR?": self._err_q,
@@ -155,6 +157,7 @@ class EmulatedController:
         mnemonic, args = words[0].upper(), words[1:]
         with self.servo.lock:
             self.commands += 1
+            self.counts[mnemonic] += 1
             try:
                 return self._dispatch(mnemonic, args)
             except CommandError as exc:
@@ -182,6 +185,7 @@ class EmulatedController:
         """A single-byte command: #5 moving mask, #7 ready, #9 wave generators, #24 stop."""
         with self.servo.lock:
             self.commands += 1
+            self.counts[f"#{code}"] += 1
             if code == 5:
                 mask = sum(1 << i for i in range(3) if not self.servo.on_target[i])
                 return f"{mask:X}".encode()
@@ -194,11 +198,6 @@ class EmulatedController:
                 return None
             self.error = 2
             return None
-
-    def emergency_stop(self) -> None:
-        """#24, from the link's reader at once (not queued behind delayed answers)."""
-        with self.servo.lock:
-            self._stop_motion()
 
     def _stop_motion(self) -> None:
         self.servo.hold_here()

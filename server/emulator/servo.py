@@ -12,6 +12,7 @@ is guarded by ``lock``, which the servo holds only while it advances.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -58,7 +59,7 @@ class Servo:
         self.recorder = DataRecorder(1.0 / self.rate_hz)
         self.stats = ServoStats()
         self.targets = plant.targets.copy()
-        self._in_tolerance_since = [0.0, 0.0, 0.0]
+        self._in_tolerance_since = [-math.inf, -math.inf, -math.inf]  # at rest on target
         self.on_target = [True, True, True]
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None

@@ -2,10 +2,11 @@
 
 A second connection while one is open is accepted and closed at once (the client sees the
 link close rather than a silent socket). Each client gets a reader thread, which splits
-the byte stream into lines and single-byte commands and runs #24 at once, and a worker
-thread, which executes the rest in order and applies the faults (latency, dropped
-answers, disconnect). The controller's state outlives a connection: a client that
-reconnects finds the targets it left.
+the byte stream into lines and single-byte commands and executes them in the order they
+arrive (so #24 acts at once, and after every command sent before it), and a sender
+thread, which sends the answers through the faults (latency, dropped answers): a slow
+answer delays the answers behind it, never the execution of a stop. The controller's
+state outlives a connection: a client that reconnects finds the targets it left.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import socket
 import threading
 
 from server.emulator.device import EmulatedController
-from server.gcs.framing import ENCODING, MAX_LINE_BYTES, SINGLE_BYTES, STOP_BYTE
+from server.gcs.framing import ENCODING, MAX_LINE_BYTES, SINGLE_BYTES
 
 log = logging.getLogger(__name__)
 MAX_COMMAND_BYTES = 1024  # a longer line is refused with error 3
@@ -38,7 +39,7 @@ class Session:
         self.closed = threading.Event()
         self._queue: queue.Queue[object] = queue.Queue()
         self._reader = threading.Thread(target=self._read, name="emulator-reader", daemon=True)
-        self._worker = threading.Thread(target=self._work, name="emulator-worker", daemon=True)
+        self._worker = threading.Thread(target=self._work, name="emulator-sender", daemon=True)
 
     def start(self) -> None:
         self._reader.start()
@@ -58,7 +59,7 @@ class Session:
             if t.is_alive() and t is not threading.current_thread():
                 t.join(timeout_s)
 
-    # ----- reader: bytes to commands -----
+    # ----- reader: bytes to commands, executed in order as they arrive -----
     def _read(self) -> None:
         pending = bytearray()
         while not self.closed.is_set():
@@ -70,31 +71,44 @@ class Session:
                 break
             for byte in data:
                 if byte in SINGLE_BYTES:
-                    if byte == STOP_BYTE:
-                        self.device.emergency_stop()  # at once, ahead of queued answers
-                    self._queue.put(byte)
+                    self._command(byte)
                 elif byte == 0x0A:
-                    self._queue.put(bytes(pending))
+                    self._command(bytes(pending))
                     pending.clear()
                 elif len(pending) <= MAX_LINE_BYTES:
                     pending.append(byte)
+                if self.closed.is_set():
+                    break
         self.close()
 
-    # ----- worker: commands to answers -----
+    def _command(self, item: int | bytes) -> None:
+        with self.device.servo.lock:
+            cut = self.device.faults.take_disconnect()
+        if cut:
+            log.info("fault injection: disconnecting the client")
+            self.close()
+            return
+        answer = self._execute(item)
+        if answer is not None:
+            self._queue.put(answer)
+
+    def _execute(self, item: int | bytes) -> bytes | None:
+        if isinstance(item, int):
+            raw = self.device.execute_byte(item)
+            return None if raw is None else raw + b"\n"
+        if len(item) > MAX_COMMAND_BYTES:
+            with self.device.servo.lock:
+                self.device.error = 3
+            return None
+        lines = self.device.execute(item.decode(ENCODING, errors="replace"))
+        return None if lines is None else encode_answer(lines)
+
+    # ----- worker: answers out, through the faults -----
     def _work(self) -> None:
         while True:
-            item = self._queue.get()
-            if item is _EOF or self.closed.is_set():
+            answer = self._queue.get()
+            if not isinstance(answer, bytes) or self.closed.is_set():
                 return
-            with self.device.servo.lock:
-                cut = self.device.faults.take_disconnect()
-            if cut:
-                log.info("fault injection: disconnecting the client")
-                self.close()
-                return
-            answer = self._execute(item)
-            if answer is None:
-                continue
             with self.device.servo.lock:
                 drop = self.device.faults.take_drop()
                 latency_s = self.device.faults.latency_s
@@ -108,20 +122,6 @@ class Session:
             except OSError:
                 self.close()
                 return
-
-    def _execute(self, item: object) -> bytes | None:
-        if isinstance(item, int):
-            if item == STOP_BYTE:
-                return None  # already executed by the reader
-            raw = self.device.execute_byte(item)
-            return None if raw is None else raw + b"\n"
-        assert isinstance(item, bytes)
-        if len(item) > MAX_COMMAND_BYTES:
-            with self.device.servo.lock:
-                self.device.error = 3
-            return None
-        lines = self.device.execute(item.decode(ENCODING, errors="replace"))
-        return None if lines is None else encode_answer(lines)
 
 
 class EmulatorServer:
