@@ -49,7 +49,8 @@ ERR_LINE = b"ERR?\n"
 STOPPED = 10  # the error #24 and STP leave: expected after our own stop
 PROVISIONAL_RATE_HZ = 1000.0  # until connect() has measured the link
 RATE_MARGIN = 1.5  # the loop gets this much headroom over the measured round trip (p90)
-PROBES_FOR_RATE = 30  # tick transactions timed at connect
+PROBES_FOR_RATE = 50  # tick transactions timed at connect
+WARM_UP_TICKS = 10  # and the ones before them, not timed
 FROZEN_TICKS = 500  # identical probe readings in a row that mean a frozen input
 _SAME_UM = 1e-9
 
@@ -219,13 +220,14 @@ class GCSStage:
         return StrokeRange(lo_um, hi_um)
 
     def _time_round_trips(self) -> Readings:
+        """Time read-only ticks (after a few unmeasured ones that warm both ends up)."""
         times = []
-        readings = None
-        for _ in range(PROBES_FOR_RATE):
+        readings = self.exchange(None, 0.0)
+        for i in range(WARM_UP_TICKS + PROBES_FOR_RATE):
             t = time.perf_counter()
             readings = self.exchange(None, 0.0)
-            times.append(time.perf_counter() - t)
-        assert readings is not None
+            if i >= WARM_UP_TICKS:
+                times.append(time.perf_counter() - t)
         times.sort()
         self.round_trip_s = (statistics.median(times), times[int(0.9 * (len(times) - 1))])
         return readings
