@@ -56,12 +56,12 @@ _SAME_UM = 1e-9
 
 
 def create(settings: Settings) -> GCSStage:
-    address = getattr(settings, "gcs_address")  # noqa: B009 (a field the lead adds)
-    if not address:
+    """The backend for ``--stage gcs``: ``gcs_address``, probe channels and timeout; no I/O."""
+    if not settings.gcs_address:
         raise ValueError("the gcs stage needs --gcs-address HOST:PORT (MICROSTAGE_GCS_ADDRESS)")
-    host, port = parse_address(address)
-    channels = tuple(str(c) for c in getattr(settings, "gcs_probe_channels"))  # noqa: B009
-    return GCSStage(host, port, channels, timeout_s=float(getattr(settings, "gcs_timeout_s")))  # noqa: B009
+    host, port = parse_address(settings.gcs_address)
+    channels = tuple(str(c) for c in settings.gcs_probe_channels)
+    return GCSStage(host, port, channels, timeout_s=settings.gcs_timeout_s)
 
 
 def _triple(values: dict[str, float], keys: tuple[str, ...]) -> tuple[float, float, float]:
@@ -89,7 +89,7 @@ class GCSStage:
         self.info = StageInfo(
             kind="gcs",
             stroke=DEFAULT_STROKE,
-            servo_rate_hz=math.nan,
+            servo_rate_hz=0.0,  # not known until connect()
             max_rate_hz=PROVISIONAL_RATE_HZ,
             probe_channels=tuple(f"TSP {c}" for c in probe_channels),
             has_truth=False,

@@ -7,12 +7,13 @@ from __future__ import annotations
 import math
 import threading
 import time
-from types import SimpleNamespace
+from pathlib import Path
 
 import pytest
 
 from server.emulator import EmulatedController, EmulatorServer
-from server.stages import DeviceError, FaultError, NotConnectedError
+from server.settings import Settings
+from server.stages import DeviceError, FaultError, NotConnectedError, available, make_stage
 from server.stages.gcs import GCSStage, create
 from sim.plant import PlantParams, SimulatedStage
 from sim.types import Actuators
@@ -24,9 +25,13 @@ def _stage(emu: EmulatorServer, timeout_s: float = 1.0, **kw: object) -> GCSStag
     return GCSStage("127.0.0.1", emu.port, timeout_s=timeout_s, **kw)  # type: ignore[arg-type]
 
 
-def test_create_reads_the_settings_and_does_no_io() -> None:
-    s = SimpleNamespace(gcs_address="127.0.0.1:1", gcs_probe_channels=(4, 5, 7), gcs_timeout_s=0.5)
-    stage = create(s)  # type: ignore[arg-type]
+def test_create_reads_the_settings_and_does_no_io(tmp_path: Path) -> None:
+    settings = Settings(
+        stage="gcs", gcs_address="127.0.0.1:1", gcs_probe_channels=(4, 5, 7), gcs_timeout_s=0.5,
+        data_dir=tmp_path,
+    )  # fmt: skip
+    stage = make_stage(settings)
+    assert isinstance(stage, GCSStage)
     assert (stage.link.port, stage.probe_channels, stage.link.timeout_s) == (
         1,
         ("4", "5", "7"),
@@ -38,7 +43,8 @@ def test_create_reads_the_settings_and_does_no_io() -> None:
     with pytest.raises(NotConnectedError, match=r"127\.0\.0\.1:1"):
         stage.connect()  # nothing listens on port 1
     with pytest.raises(ValueError, match="gcs-address"):
-        create(SimpleNamespace(gcs_address=None, gcs_probe_channels=(4, 5, 6), gcs_timeout_s=1))  # type: ignore[arg-type]
+        create(Settings(stage="gcs", data_dir=tmp_path))
+    assert "gcs" in available()
 
 
 def test_connect_learns_stroke_servo_rate_identity_and_its_round_trip() -> None:
