@@ -58,6 +58,12 @@ def parse_address(address: str, default_port: int = 50000) -> tuple[str, int]:
     return host, int(port_text)
 
 
+def _readable(command: bytes) -> str:
+    """The lines of a write as one readable string: ``MOV 1 5; POS? 1 2 3``."""
+    text = command.decode("cp1252", errors="replace")
+    return "; ".join(line.strip() for line in text.split("\n") if line.strip())
+
+
 class Connection:
     """A GCS 2.0 link over TCP; ``connect()`` does the I/O, never the constructor."""
 
@@ -225,7 +231,7 @@ class Connection:
                 else:
                     answers.append(answer)
         except TimeoutError:
-            self._after_timeout(command.decode("cp1252", errors="replace").strip())
+            self._after_timeout(_readable(command))
         except ProtocolError as exc:
             raise self._broken(str(exc)) from exc
         return answers
