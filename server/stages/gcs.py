@@ -271,6 +271,9 @@ class GCSStage:
         except GCSError as exc:
             raise self._lost(exc) from exc
         a = self.axes
+        for name, values in (("POS?", pos), ("VOL?", vol)):
+            if not all(math.isfinite(v) for v in values.values()):
+                raise FaultError(f"{name} answered a non-finite value: {values}")
         readings = Readings(
             t_s=time.monotonic() - self._t0,
             strain_um=_triple(pos, a),
@@ -294,9 +297,13 @@ class GCSStage:
         raise error
 
     def _watch_probes(self, probe_um: tuple[float, float, float] | None) -> None:
-        """A live probe never repeats its reading exactly for FROZEN_TICKS ticks."""
+        """A probe input that reads NaN, or repeats its reading exactly for FROZEN_TICKS
+        ticks (a live one never does), has failed: a fault naming the input."""
         if probe_um is None:
             return
+        for ch, v in zip(self.probe_channels, probe_um, strict=True):
+            if not math.isfinite(v):
+                raise FaultError(f"probe input {ch} reads {v!r}: the sensor or its cable failed")
         last, self._last_probe = self._last_probe, probe_um
         for i in range(3):
             same = last is not None and probe_um[i] == last[i]

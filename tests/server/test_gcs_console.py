@@ -112,6 +112,7 @@ def test_a_console_restart_never_moves_the_controller(tmp_path: Path) -> None:
         ("EMU DROP 1", "disconnected"),
         ("EMU DISCONNECT 1", "disconnected"),
         ("EMU NAN 5", "fault"),
+        ("EMU FREEZE 4", "fault"),
     ],
 )
 def test_each_link_fault_ends_halted_and_reported(tmp_path: Path, fault: str, status: str) -> None:
@@ -140,13 +141,6 @@ def test_a_forced_device_error_faults_the_console_with_its_code(tmp_path: Path) 
         assert reply.status_code in (200, 409, 502)  # the loop faults on its next tick
         wait_until(lambda: health(client)["status"] == "fault", 3.0, "the fault")
         assert "302" in (health(client)["reason"] or "")
-
-
-def test_a_frozen_probe_faults_the_console(tmp_path: Path) -> None:
-    with running_emulator() as emu, console(emu, tmp_path) as client:
-        emu.device.execute("EMU FREEZE 4")
-        wait_until(lambda: health(client)["status"] == "fault", 5.0, "the frozen probe")
-        assert "frozen" in (health(client)["reason"] or "")
 
 
 def _reconnected(client: TestClient) -> bool:

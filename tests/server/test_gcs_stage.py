@@ -179,15 +179,13 @@ def test_a_dropped_link_is_noticed_at_once() -> None:
         emu.drop_client()
 
 
-def test_nan_and_frozen_probes() -> None:
+def test_nan_and_frozen_probes_are_faults_naming_the_input() -> None:
     with running_emulator() as emu:
         stage = _stage(emu, frozen_ticks=20)
         stage.connect()
         stage.link.write([b"EMU NAN 6\n"])
-        r = stage.exchange(None, 0.001)
-        assert r.probe_um is not None
-        assert math.isnan(r.probe_um[2])
-        assert math.isfinite(r.probe_um[0])
+        with pytest.raises(FaultError, match="input 6 reads nan"):
+            stage.exchange(None, 0.001)
         stage.link.write([b"EMU CLEAR\n", b"EMU FREEZE 5\n"])
 
         def tick_until_fault() -> None:
