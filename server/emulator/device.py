@@ -107,30 +107,33 @@ class EmulatedController:
         self.error = 0
         self.commands = 0
         self.counts: Counter[str] = Counter()  # commands executed, by mnemonic (#5 as "#5")
-        self._queries: dict[str, Callable[[list[str]], list[str]]] = {
+        self._queries = self._query_table()
+        self._sets = self._set_table()
+
+    def _query_table(self) -> dict[str, Callable[[list[str]], list[str]]]:
+        servo, plant = self.servo, self.plant
+        return {
             "*IDN?": lambda a: [IDN],
             "ERR?": self._err_q,
             "SAI?": lambda a: list(AXES),
-            "POS?": lambda a: self._per_axis(a, lambda i: self.plant.gauge[i]),
-            "MOV?": lambda a: self._per_axis(a, lambda i: self.servo.targets[i]),
-            "VOL?": lambda a: self._per_axis(a, lambda i: self.plant.volts[i]),
-            "TMN?": lambda a: self._per_axis(a, lambda i: self.plant.stroke.min_um),
-            "TMX?": lambda a: self._per_axis(a, lambda i: self.plant.stroke.max_um),
-            "ONT?": lambda a: [
-                f"{x}={int(self.servo.on_target[int(x) - 1])}" for x in _ids(a, AXES)
-            ],
-            "SVO?": lambda a: [
-                f"{x}={int(self.plant.servo[int(x) - 1] > 0.5)}" for x in _ids(a, AXES)
-            ],
+            "POS?": lambda a: self._per_axis(a, lambda i: plant.gauge[i]),
+            "MOV?": lambda a: self._per_axis(a, lambda i: servo.targets[i]),
+            "VOL?": lambda a: self._per_axis(a, lambda i: plant.volts[i]),
+            "TMN?": lambda a: self._per_axis(a, lambda i: plant.stroke.min_um),
+            "TMX?": lambda a: self._per_axis(a, lambda i: plant.stroke.max_um),
+            "ONT?": lambda a: self._flags(a, lambda i: servo.on_target[i]),
+            "SVO?": lambda a: self._flags(a, lambda i: bool(plant.servo[i] > 0.5)),
             "TSP?": self._tsp_q,
             "SPA?": self._spa_q,
-            "RTR?": lambda a: [str(self.servo.recorder.rate_cycles)],
-            "TNR?": lambda a: [str(len(self.servo.recorder.tables))],
+            "RTR?": lambda a: [str(servo.recorder.rate_cycles)],
+            "TNR?": lambda a: [str(len(servo.recorder.tables))],
             "DRC?": self._drc_q,
             "DRR?": self._drr_q,
             "EMU?": lambda a: self.faults.describe(),
         }
-        self._sets: dict[str, Callable[[list[str]], None]] = {
+
+    def _set_table(self) -> dict[str, Callable[[list[str]], None]]:
+        return {
             "MOV": self._mov,
             "SVO": self._svo,
             "STP": self._stp,
@@ -210,6 +213,9 @@ class EmulatedController:
 
     def _per_axis(self, args: list[str], value: Callable[[int], float]) -> list[str]:
         return [f"{a}={_fmt(float(value(int(a) - 1)))}" for a in _ids(args, AXES)]
+
+    def _flags(self, args: list[str], value: Callable[[int], bool]) -> list[str]:
+        return [f"{a}={int(value(int(a) - 1))}" for a in _ids(args, AXES)]
 
     def _tsp_q(self, args: list[str]) -> list[str]:
         channels = _ids(args, CHANNELS)

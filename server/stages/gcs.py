@@ -49,6 +49,7 @@ ERR_LINE = b"ERR?\n"
 STOPPED = 10  # the error #24 and STP leave: expected after our own stop
 PROVISIONAL_RATE_HZ = 1000.0  # until connect() has measured the link
 RATE_MARGIN = 1.5  # the loop gets this much headroom over the measured round trip (p90)
+RATES_HZ = (2000.0, 1000.0, 500.0, 250.0, 200.0, 100.0, 50.0, 20.0, 10.0)
 PROBES_FOR_RATE = 50  # tick transactions timed at connect
 WARM_UP_TICKS = 10  # and the ones before them, not timed
 FROZEN_TICKS = 500  # identical probe readings in a row that mean a frozen input
@@ -62,6 +63,15 @@ def create(settings: Settings) -> GCSStage:
     host, port = parse_address(settings.gcs_address)
     channels = tuple(str(c) for c in settings.gcs_probe_channels)
     return GCSStage(host, port, channels, timeout_s=settings.gcs_timeout_s)
+
+
+def sustainable_rate_hz(p90_s: float, servo_rate_hz: float) -> float:
+    """The loop rate a tick round trip of ``p90_s`` sustains with margin, rounded down to
+    one of ``RATES_HZ`` (whole servo cycles per tick, and a rate the controller's gains
+    were tuned for rather than whatever the link measured that second); a link slower
+    than the slowest of them gets its own rate."""
+    limit_hz = min(servo_rate_hz, 1.0 / (RATE_MARGIN * p90_s))
+    return next((r for r in RATES_HZ if r <= limit_hz), limit_hz)
 
 
 def _triple(values: dict[str, float], keys: tuple[str, ...]) -> tuple[float, float, float]:
@@ -186,19 +196,24 @@ class GCSStage:
             d.set_servo(off)
         self._servo_on = (True, True, True)
         servo_rate_hz = 1.0 / d.servo_cycle_s(self.axes[0])
-        self._stopped = False
-        self._stop_error_due = False
+        self._stop_error_due = False  # the stale error was just read; a latched stop stays
         self._make_queries()
         self._last_sent = _triple(d.ask(q.targets(self.axes)), self.axes)
         self._t0 = time.monotonic()
         self._same = [0, 0, 0]
+        self._last_probe = None
         readings = self._time_round_trips()
+        self.info = self._info(identity, stroke, servo_rate_hz)
+        log.info("connected: %s (%s)", identity, self.info.description)
+        return readings
+
+    def _info(self, identity: str, stroke: StrokeRange, servo_rate_hz: float) -> StageInfo:
         median, p90 = self.round_trip_s
-        self.info = StageInfo(
+        return StageInfo(
             kind="gcs",
             stroke=stroke,
             servo_rate_hz=servo_rate_hz,
-            max_rate_hz=min(servo_rate_hz, 1.0 / (RATE_MARGIN * p90)),
+            max_rate_hz=sustainable_rate_hz(p90, servo_rate_hz),
             probe_channels=self.info.probe_channels,
             has_truth=False,
             identity=identity,
@@ -208,8 +223,6 @@ class GCSStage:
                 f"tick round trip {median * 1e3:.2f} ms median, {p90 * 1e3:.2f} ms p90"
             ),
         )
-        log.info("connected: %s (%s)", identity, self.info.description)
-        return readings
 
     def _stroke(self) -> StrokeRange:
         lo = self.device.ask(q.travel_min(self.axes))

@@ -14,7 +14,7 @@ import pytest
 from server.emulator import EmulatedController, EmulatorServer
 from server.settings import Settings
 from server.stages import DeviceError, FaultError, NotConnectedError, available, make_stage
-from server.stages.gcs import GCSStage, create
+from server.stages.gcs import RATES_HZ, GCSStage, create, sustainable_rate_hz
 from sim.plant import PlantParams, SimulatedStage
 from sim.types import Actuators
 from sim.workspace import StrokeRange
@@ -57,12 +57,20 @@ def test_connect_learns_stroke_servo_rate_identity_and_its_round_trip() -> None:
         assert info.stroke == StrokeRange(0.0, 12.0)  # from TMN?/TMX?, not a default
         assert info.servo_rate_hz == pytest.approx(10_000.0)  # from SPA? 0x0E000200
         assert "E-727" in info.identity
-        assert 0 < info.max_rate_hz <= info.servo_rate_hz
+        assert info.max_rate_hz in RATES_HZ
         assert math.isfinite(stage.round_trip_s[1])
         assert readings.probe_um is not None
         assert readings.true_pose is None
         assert emu.device.counts["MOV"] == 0  # connecting never moves the controller
         stage.close()
+
+
+@pytest.mark.parametrize(
+    ("p90_s", "rate_hz"), [(1e-4, 2000.0), (0.4e-3, 1000.0), (1.8e-3, 250.0), (1.0, 1 / 1.5)]
+)
+def test_the_rate_is_the_round_trip_with_margin_rounded_down(p90_s: float, rate_hz: float) -> None:
+    assert sustainable_rate_hz(p90_s, 10_000.0) == rate_hz
+    assert sustainable_rate_hz(p90_s, 500.0) == min(rate_hz, 500.0)
 
 
 def test_a_tick_is_one_round_trip_and_err_is_asked_only_after_a_move() -> None:
@@ -133,6 +141,23 @@ def test_the_stop_latches_until_rearm_and_its_error_10_is_reported_not_raised() 
         stage.rearm()
         stage.exchange(Actuators(9.0, 9.0, 9.0), 0.001)
         assert stage.held_targets() == Actuators(9.0, 9.0, 9.0)
+        stage.close()
+
+
+def test_the_stop_latch_survives_a_reconnect() -> None:
+    with running_emulator() as emu:
+        stage = _stage(emu)
+        stage.connect()
+        stage.emergency_stop()
+        stage.close()
+        wait_until(lambda: emu.session is not None and emu.session.closed.is_set(), 2.0)
+        stage.connect()
+        moves = emu.device.counts["MOV"]
+        stage.exchange(Actuators(5.0, 5.0, 5.0), 0.001)
+        assert emu.device.counts["MOV"] == moves  # only rearm() releases it
+        stage.rearm()
+        stage.exchange(Actuators(5.0, 5.0, 5.0), 0.001)
+        assert emu.device.counts["MOV"] == moves + 1
         stage.close()
 
 
