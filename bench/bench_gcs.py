@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from server.stages import NotConnectedError  # noqa: E402
-from server.stages.gcs import PROBES_FOR_RATE, GCSStage  # noqa: E402
+from server.stages.gcs import PROBES_FOR_RATE, WARM_UP_TICKS, GCSStage  # noqa: E402
 from server.testing import free_port  # noqa: E402
 from sim.types import Actuators  # noqa: E402
 
@@ -150,7 +150,8 @@ def fault_run(stage: GCSStage, port: int, emu: subprocess.Popen[str]) -> list[st
     emu2 = start_emulator(port)
     t0 = time.perf_counter()
     stage.connect()
-    print(f"  emulator restarted -> connect() (incl. {PROBES_FOR_RATE} timed ticks) took "
+    print(f"  emulator restarted -> connect() (incl. its {WARM_UP_TICKS + PROBES_FOR_RATE + 1} "
+          "timed ticks) took "
           f"{(time.perf_counter() - t0) * 1e3:.1f} ms")  # fmt: skip
     stage.close()
     reports.append(stop_emulator(emu2))
