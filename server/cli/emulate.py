@@ -14,10 +14,11 @@ import sys
 import threading
 from types import FrameType
 
-from server.emulator import EmulatedController, EmulatorServer, Faults
+from server.emulator import EmulatedController, EmulatorServer, Faults, Servo
 from server.emulator.device import CHANNELS
 from server.emulator.faults import FaultSyntaxError
 from server.settings import is_loopback
+from sim.plant import SimulatedStage
 
 NAME = "emulate"
 HELP = "emulate a PI E-727-class controller (GCS 2.0 over TCP) around the simulated stage"
@@ -27,6 +28,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
     parser.add_argument("--port", type=int, default=50000, help="TCP port (default 50000)")
     parser.add_argument("--seed", type=int, default=0, help="noise seed of the plant and probes")
+    parser.add_argument(
+        "--servo-chunk-ms", type=float, default=1.0,
+        help="wall-clock step of the servo thread (10 kHz sub-steps inside), default 1 ms",
+    )  # fmt: skip
     faults = parser.add_argument_group("fault injection (also: the EMU command)")
     faults.add_argument("--latency-s", type=float, default=0.0, help="delay before every answer")
     faults.add_argument("--drop-every", type=int, default=0, help="drop every N-th answer")
@@ -85,7 +90,12 @@ def main(args: argparse.Namespace) -> int:
         return 2
     if not is_loopback(args.host):
         print(f"microstage emulate: warning: GCS has no authentication; {args.host} is exposed")
-    device = EmulatedController(seed=args.seed, faults=faults)
+    if not 0.1 <= args.servo_chunk_ms <= 50:
+        print("microstage emulate: --servo-chunk-ms must be 0.1…50", file=sys.stderr)
+        return 2
+    plant = SimulatedStage(seed=args.seed)
+    servo = Servo(plant, chunk_s=args.servo_chunk_ms * 1e-3)
+    device = EmulatedController(seed=args.seed, faults=faults, servo=servo)
     server = EmulatorServer(device, host=args.host, port=args.port)
     try:
         server.start()

@@ -96,8 +96,13 @@ class EmulatedController:
         faults: Faults | None = None,
         probe_geometry: ProbeGeometry | None = None,
         probe_errors: ProbeErrors | None = None,
+        servo: Servo | None = None,
     ) -> None:
-        self.servo = Servo(plant if plant is not None else SimulatedStage(seed=seed))
+        if servo is None:
+            servo = Servo(plant if plant is not None else SimulatedStage(seed=seed))
+        elif plant is not None:
+            raise ValueError("give a plant or a servo around one, not both")
+        self.servo = servo
         self.plant = self.servo.plant
         self.faults = faults if faults is not None else Faults()
         self.probes = probe_geometry if probe_geometry is not None else ProbeGeometry()

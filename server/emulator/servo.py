@@ -77,15 +77,15 @@ class Servo:
             self._thread = None
 
     def _run(self) -> None:
+        # time.sleep, not Event.wait: half the CPU per wake, and stop() only waits a chunk.
         t0 = time.monotonic()
         done = 0
         next_wake = t0 + self.chunk_s
-        while not self._stop.wait(max(0.0, next_wake - time.monotonic())):
+        while not self._stop.is_set():
+            time.sleep(max(0.0, next_wake - time.monotonic()))
             now = time.monotonic()
             self.stats.max_late_s = max(self.stats.max_late_s, now - next_wake)
-            next_wake += self.chunk_s
-            if next_wake < now:  # fell behind by more than a chunk: resynchronise the wake
-                next_wake = now + self.chunk_s
+            next_wake = max(next_wake + self.chunk_s, now)  # after a stall, no burst of wakes
             due = int((now - t0) * self.rate_hz) - done
             if due > self.max_cycles:
                 self.stats.dropped_s += (due - self.max_cycles) / self.rate_hz
