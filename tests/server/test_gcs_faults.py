@@ -17,7 +17,13 @@ from server.emulator import Faults
 from server.emulator.faults import FaultSyntaxError
 from server.gcs import controller as q
 from server.gcs.errors import AnswerTimeoutError, ControllerError, LinkError
-from tests.server.gcs_fixtures import client_of, raw_socket, read_until, running_emulator
+from tests.server.gcs_fixtures import (
+    client_of,
+    raw_socket,
+    read_until,
+    running_emulator,
+    wait_until,
+)
 
 
 def test_latency_delays_every_answer() -> None:
@@ -45,6 +51,8 @@ def test_when_err_is_dropped_too_the_client_closes_the_link() -> None:
             with pytest.raises(LinkError, match="no trustworthy answer"):
                 ctl.ask(q.positions(["1"]))
             assert not ctl.link.connected
+        # One client at a time: the emulator frees the slot once it has seen the close.
+        wait_until(lambda: emu.session is not None and emu.session.closed.is_set(), 2.0)
         with client_of(emu) as ctl:
             assert ctl.axes() == ("1", "2", "3")
 
