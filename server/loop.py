@@ -10,6 +10,7 @@ never swallowed.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
@@ -17,22 +18,24 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from typing import Literal
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from server.events import EventBus
+from server.loop_api import Axis
 from server.loop_state import Command, Gate, Halt, Move, Reset, SetMode
+from server.recorder import Recorder, select
 from server.snapshot import ClockName, LatencyRing, LoopStats, StateSnapshot
 from server.stages import FaultError, NotConnectedError, Readings, SettleTimeoutError, Stage
-from sim.controller import Controller, ControllerOutput, LoopMode
+from sim.controller import Controller, ControllerConfig, ControllerOutput, LoopMode
 from sim.kinematics import StageKinematics
-from sim.types import Actuators, Pose
+from sim.types import Actuators, FloatArray, Pose
 from sim.workspace import Reachability
 
 log = logging.getLogger(__name__)
 
-Axis = Literal["x", "y", "gamma"]
 _STATS_EVERY = 100  # ticks between percentile updates: np.percentile is not free
 
 
@@ -49,6 +52,7 @@ class ControlLoop:
         clock: ClockName = "wall",
         realtime: bool = False,
         start_halted: bool = False,
+        params_path: Path | None = None,
     ) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError("require rate_hz > 0")
@@ -69,6 +73,9 @@ class ControlLoop:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._stop_now = threading.Event()  # a halt asked from another thread, not yet applied
+        self._params_path = params_path
+        self._load_parameters()
+        self.recorder = Recorder(self.rate_hz)
         # Loop-thread state (touched only inside step(), under _step_lock).
         self._out: ControllerOutput | None = None
         self._fault: str | None = None
@@ -158,6 +165,7 @@ class ControlLoop:
             except Exception as exc:
                 self._on_fault(exc)
             self._ticks += 1
+            self._record()
             late = self._lateness_s if self.clock == "wall" else 0.0
             self._ring.add(late, time.perf_counter() - t0)
             if self._ticks % _STATS_EVERY == 0:
@@ -286,6 +294,42 @@ class ControlLoop:
             self.bus.publish("reconnected", "loop", identity=self.stage.info.identity)
             return
 
+    def _record(self) -> None:
+        """This tick's row of the recorder (``server.recorder.COLUMNS`` order)."""
+        r, out, nan3 = self._readings, self._out, _NAN3
+        setpoint = self._ctl.setpoint
+        row = [
+            r.t_s,
+            *setpoint,
+            *(setpoint if out is None else out.reference),
+            *(self._measured or nan3),
+            *(nan3 if out is None else out.pose_estimate),
+            *(r.true_pose or nan3),
+            *(nan3 if out is None else out.correction),
+            *(self._hold_um if out is None else out.targets_um),
+            *r.strain_um,
+            *(r.true_l_um or nan3),
+            *r.voltage_v,
+            *(r.probe_um or nan3),
+            float(self._ctl.mode == "closed"),
+            float(out is not None and out.on_target),
+            *(nan3 if out is None else map(float, out.on_target_axes)),
+            float(self._halted),
+            float(self._applied_move),
+        ]
+        self.recorder.add(row, self._applied_move, out is not None and out.on_target)
+
+    def recorder_window(
+        self, since_s: float | None, until_s: float | None, columns: list[str] | None
+    ) -> tuple[list[str], FloatArray]:
+        """Recorded ticks with ``t_s`` in [since_s, until_s]; ValueError for a bad column."""
+        return select(self.recorder.window(since_s, until_s), columns)
+
+    def move_trace(self, move_id: int) -> tuple[list[str], FloatArray] | None:
+        """A move from its command to on target plus a margin; None if not (or no longer) held."""
+        rows = self.recorder.move(move_id)
+        return None if rows is None else select(rows, None)
+
     # --- helpers ------------------------------------------------------------------
 
     def _clip(self, l_um: tuple[float, float, float]) -> Actuators:
@@ -385,6 +429,8 @@ class ControlLoop:
         finally:
             self._queue.put(Halt())
             self.bus.publish("halt", source)
+        if self.running:  # answer once applied: a state read after the halt shows it
+            self.wait_until(lambda snap: snap.halted, _HALT_APPLIED_S)
 
     def reset(self, source: str) -> None:
         """Clear a halt or fault; the setpoint becomes what the device holds."""
@@ -396,6 +442,53 @@ class ControlLoop:
             self._gate.clear(here)
             self._queue.put(Reset())
         self.bus.publish("reset", source)
+
+    # --- controller parameters (GET/PUT /api/controller) -------------------------------
+
+    def controller_parameters(self) -> dict[str, Any]:
+        """Every parameter of the controller, unit-suffixed (``ControllerConfig.to_dict``)."""
+        return self._ctl.config.to_dict()
+
+    def configure_controller(self, changes: dict[str, Any], source: str) -> dict[str, Any]:
+        """Change gains, shaping, filter, tolerance or window between two ticks.
+
+        Raises ValueError for an unknown, read-only, non-finite or unstable set (the
+        discrete closed-loop poles are checked by ``ControllerConfig``); nothing changes then.
+        """
+        fixed = sorted(READ_ONLY_PARAMETERS & set(changes))
+        if fixed:
+            raise ValueError(f"{', '.join(fixed)}: set by the stage or a calibration, not here")
+        for key, value in changes.items():
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"{key} must be a number")
+            if not math.isfinite(value):
+                raise ValueError(f"{key} must be finite")
+        config = ControllerConfig.from_dict(changes, base=self._ctl.config)
+        with self._step_lock:
+            self._ctl.configure(config)
+        self._save_parameters()
+        self.bus.publish("controller", source, changes=changes)
+        return config.to_dict()
+
+    def _load_parameters(self) -> None:
+        if self._params_path is None or not self._params_path.is_file():
+            return
+        try:
+            saved = json.loads(self._params_path.read_text())
+            changes = {k: v for k, v in saved.items() if k not in READ_ONLY_PARAMETERS}
+            self._ctl.configure(ControllerConfig.from_dict(changes, base=self._ctl.config))
+        except (OSError, ValueError, TypeError) as exc:
+            log.error("ignoring saved controller parameters %s: %s", self._params_path, exc)
+
+    def _save_parameters(self) -> None:
+        if self._params_path is None:
+            return
+        kept = {
+            k: v for k, v in self._ctl.config.to_dict().items() if k not in READ_ONLY_PARAMETERS
+        }
+        tmp = self._params_path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(kept, indent=1))
+        os.replace(tmp, self._params_path)
 
     def reserve(self, owner: str) -> None:
         """Hold the stage for ``owner`` (a run): motion from anyone else is refused."""
@@ -441,7 +534,10 @@ class ControlLoop:
         return snap
 
 
+_HALT_APPLIED_S = 0.1
+READ_ONLY_PARAMETERS = frozenset({"jacobian", "stroke_min_um", "stroke_max_um", "rate_hz"})
 _AXIS_FIELD: dict[str, str] = {"x": "x_um", "y": "y_um", "gamma": "gamma_urad"}
+_NAN3 = (math.nan, math.nan, math.nan)
 _NO_READINGS = Readings(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None)
 _RT_PRIORITY = 10  # low among real-time priorities: above every ordinary process
 
