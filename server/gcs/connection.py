@@ -183,7 +183,7 @@ class Connection:
             deadline = time.monotonic() + self.timeout_s
             try:
                 while (line := self._buf.next_raw_line()) is None:
-                    self._recv(deadline, bytes([code]))
+                    self._recv(deadline)
             except TimeoutError:
                 self._after_timeout(f"#{code}")
             return line[:-1].rstrip(b" ")
@@ -204,7 +204,8 @@ class Connection:
             raise controller_error(code, line.decode("cp1252").strip())
 
     # ----- reading -----
-    def _recv(self, deadline: float, command: bytes) -> None:
+    def _recv(self, deadline: float) -> None:
+        """Read what has arrived into the buffer; TimeoutError at the deadline."""
         sock = self._live()
         remaining = deadline - time.monotonic()
         if remaining <= 0:
@@ -214,7 +215,7 @@ class Connection:
             data = sock.recv(_RECV_BYTES)
         except TimeoutError:
             raise
-        except OSError as exc:
+        except OSError as exc:  # reset, or closed under us by another thread
             raise self._broken(str(exc)) from exc
         if not data:
             raise self._broken("closed by the controller")
@@ -227,7 +228,7 @@ class Connection:
             while len(answers) < n:
                 answer = self._buf.next_answer()
                 if answer is None:
-                    self._recv(deadline, command)
+                    self._recv(deadline)
                 else:
                     answers.append(answer)
         except TimeoutError:
@@ -253,14 +254,14 @@ class Connection:
     def _read_plain_answer(self) -> list[str]:
         deadline = time.monotonic() + self.timeout_s
         while (answer := self._buf.next_answer()) is None:
-            self._recv(deadline, ERR_QUERY)
+            self._recv(deadline)
         return answer
 
     def _drain(self) -> None:
         deadline = time.monotonic() + self.drain_s
         try:
             while True:
-                self._recv(deadline, b"")
+                self._recv(deadline)
         except TimeoutError:
             pass
         self._buf.clear()
