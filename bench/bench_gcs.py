@@ -151,7 +151,7 @@ def fault_run(stage: GCSStage, port: int, emu: subprocess.Popen[str]) -> list[st
     t0 = time.perf_counter()
     stage.connect()
     print(f"  emulator restarted -> connect() (incl. its {WARM_UP_TICKS + PROBES_FOR_RATE + 1} "
-          "timed ticks) took "
+          "ticks) took "
           f"{(time.perf_counter() - t0) * 1e3:.1f} ms")  # fmt: skip
     stage.close()
     reports.append(stop_emulator(emu2))
