@@ -47,7 +47,8 @@ class ProtocolError(ConnectionError):
 
 
 def send(sock: socket.socket, message: dict[str, Any]) -> None:
-    body = json.dumps(message, allow_nan=False, separators=(",", ":")).encode()
+    # NaN is a reading (a sensor that is absent or lost): both ends are Python's json.
+    body = json.dumps(message, separators=(",", ":")).encode()
     if len(body) > MAX_FRAME:
         raise ProtocolError(f"message of {len(body)} bytes exceeds {MAX_FRAME}")
     sock.sendall(_HEADER.pack(len(body)) + body)

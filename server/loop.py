@@ -18,6 +18,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -30,9 +31,10 @@ from server.recorder import Recorder, select
 from server.snapshot import ClockName, LatencyRing, LoopStats, StateSnapshot
 from server.stages import FaultError, NotConnectedError, Readings, SettleTimeoutError, Stage
 from sim.controller import Controller, ControllerConfig, ControllerOutput, LoopMode
+from sim.controller_config import UnstableConfigError
 from sim.kinematics import StageKinematics
 from sim.types import Actuators, FloatArray, Pose
-from sim.workspace import Reachability
+from sim.workspace import Reachability, StrokeRange
 
 log = logging.getLogger(__name__)
 
@@ -58,8 +60,13 @@ class ControlLoop:
             raise ValueError("require rate_hz > 0")
         self.stage = stage
         self.bus = bus
+        try:  # first, since a device's info (stroke, rate) is known once connected
+            first: Readings | NotConnectedError = stage.connect()
+        except NotConnectedError as exc:  # serve anyway: 503 while the reconnector retries
+            first = exc
         # The loop runs no faster than the backend can exchange (a TCP link's round trips).
         self.rate_hz = min(rate_hz, stage.info.max_rate_hz)
+        _fit_controller(controller, stage.info.stroke, self.rate_hz)
         self.clock: ClockName = clock
         self.realtime = realtime
         self._ctl = controller
@@ -85,12 +92,11 @@ class ControlLoop:
         self._hold_um = Actuators(0.0, 0.0, 0.0)
         self._reconnector: threading.Thread | None = None
         self.reconnect_backoff_s = (0.2, 5.0)  # first and longest wait between attempts
-        try:
-            self._readings: Readings = stage.connect()
-        except NotConnectedError as exc:  # serve anyway: 503 while the supervisor retries
-            self._readings = _NO_READINGS
-            self._on_fault(exc)
+        self._readings: Readings = _NO_READINGS
+        if isinstance(first, NotConnectedError):
+            self._on_fault(first)
         else:
+            self._read(first)
             self._take_position()
         if start_halted:  # a restarted stage process: hold what the device holds
             self._halted = self._gate.halted = True
@@ -545,6 +551,23 @@ _AXIS_FIELD: dict[str, str] = {"x": "x_um", "y": "y_um", "gamma": "gamma_urad"}
 _NAN3 = (math.nan, math.nan, math.nan)
 _NO_READINGS = Readings(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None)
 _RT_PRIORITY = 10  # low among real-time priorities: above every ordinary process
+
+
+def _fit_controller(controller: Controller, stroke: StrokeRange, rate_hz: float) -> None:
+    """Give the controller the stroke and rate of the stage as connected (a device reports
+    its travel range, TMN?/TMX?, and its link sets the rate) before the first tick."""
+    config = controller.config
+    if config.stroke == stroke and config.rate_hz == rate_hz:
+        return
+    try:
+        controller.configure(replace(config, stroke=stroke, rate_hz=rate_hz))
+    except UnstableConfigError:
+        # A slower loop (a TCP link's round trips) with the same integral gain takes a
+        # bigger step per tick; keep the gain per tick instead (ki T), which the check admits.
+        ki_per_s = config.ki_per_s * rate_hz / config.rate_hz
+        log.warning("loop at %g Hz: integral gain scaled to %.3g /s to stay stable", rate_hz,
+                    ki_per_s)  # fmt: skip
+        controller.configure(replace(config, stroke=stroke, rate_hz=rate_hz, ki_per_s=ki_per_s))
 
 
 def _raise_priority() -> None:

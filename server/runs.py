@@ -12,6 +12,7 @@ import logging
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
+from statistics import fmean
 from typing import Any, Literal
 
 from server.events import EventBus
@@ -21,7 +22,7 @@ from server.snapshot import StateSnapshot
 from server.stages import FaultError, StageError
 from server.store import Store
 from sim.controller import LoopMode
-from sim.experiments.random_points import PointResult, draw_points, summarize
+from sim.experiments.random_points import draw_points
 from sim.types import POSE_FIELDS, Pose
 
 log = logging.getLogger(__name__)
@@ -66,23 +67,15 @@ def point_record(desired: Pose, snap: StateSnapshot, settled: bool) -> dict[str,
 
 
 def mean_abs_errors(points: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict[str, float]]]:
-    """Table III from stored points: per loop mode, the mean absolute errors, measured and true."""
+    """Table III from stored points: per loop mode, the mean absolute errors, measured (the
+    eddy-current probes, every stage) and true (only a simulator knows it)."""
     out: dict[str, dict[str, dict[str, float]]] = {"measured": {}, "true": {}}
     for mode in ("open", "closed"):
-        rows = [
-            PointResult(_as_pose(p["desired"]), _as_pose(p["measured"]), _as_pose(p["true"]))
-            for p in points
-            if p["loop"] == mode and p["measured"] is not None and p["true"] is not None
-        ]
-        if rows:
-            s = summarize(rows)
-            out["measured"][mode] = s.mean_abs_error._asdict()
-            out["true"][mode] = s.mean_true_abs_error._asdict()
+        for kind, key in (("measured", "abs_error"), ("true", "true_abs_error")):
+            errors = [p[key] for p in points if p["loop"] == mode and p.get(key) is not None]
+            if errors:
+                out[kind][mode] = {f: fmean(e[f] for e in errors) for f in POSE_FIELDS}
     return out
-
-
-def _as_pose(d: dict[str, float]) -> Pose:
-    return Pose(d["x_um"], d["y_um"], d["gamma_urad"])
 
 
 class RunManager:

@@ -12,7 +12,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, SecretStr, field_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 try:
@@ -50,6 +50,12 @@ class Settings(BaseSettings):
         None, description="where the stage process listens; None runs the loop in-process"
     )
     start_halted: bool = Field(False, description="come up halted (a restarted stage process)")
+
+    @model_validator(mode="after")
+    def _gcs_needs_an_address(self) -> Settings:
+        if self.stage == "gcs" and not self.gcs_address:
+            raise ValueError("the gcs stage needs gcs_address (--gcs-address HOST:PORT)")
+        return self
 
     @field_validator("stage")
     @classmethod

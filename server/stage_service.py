@@ -31,14 +31,13 @@ _SWITCH_INTERVAL_S = 0.0005
 def build_loop(settings: Settings, bus: EventBus) -> ControlLoop:
     """The stage backend and the controller around it, joined by a control loop."""
     stage = make_stage(settings)
-    rate_hz = min(settings.loop_hz, stage.info.max_rate_hz)
-    config = ControllerConfig(stroke=stage.info.stroke, rate_hz=rate_hz)
+    config = ControllerConfig()  # the loop fits stroke and rate to the stage once connected
     return ControlLoop(
         stage,
         Controller(config),
         StageKinematics.from_jacobian(config.jacobian),
         bus,
-        rate_hz=rate_hz,
+        rate_hz=settings.loop_hz,
         clock=settings.clock,
         realtime=settings.realtime,
         start_halted=settings.start_halted,

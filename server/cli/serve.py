@@ -24,7 +24,8 @@ from server.supervisor import Supervisor
 NAME = "serve"
 HELP = "serve the console (stage process + web process: REST API, websocket, page)"
 
-_FLAGS = ("host", "port", "stage", "data_dir", "loop_hz", "ws_hz", "seed", "clock", "gcs_address")
+_FLAGS = ("host", "port", "stage", "data_dir", "loop_hz", "ws_hz", "seed", "clock", "gcs_address",
+          "gcs_timeout_s")  # fmt: skip
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,6 +35,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--gcs-address", help="HOST:PORT of the PI GCS 2.0 controller (--stage gcs)"
     )
+    parser.add_argument(
+        "--gcs-probe-channels", type=int, nargs=3, metavar="CH",
+        help="controller inputs of eddy-current probes 1-3 (default 4 5 6)",
+    )  # fmt: skip
+    parser.add_argument("--gcs-timeout-s", type=float, help="GCS answer timeout (default 2)")
     parser.add_argument("--data-dir", type=Path, help="directory of the SQLite store (./data)")
     parser.add_argument("--loop-hz", type=float, help="outer control-loop rate (default 1000)")
     parser.add_argument("--ws-hz", type=float, help="websocket snapshot rate (default 30)")
@@ -50,6 +56,8 @@ def settings_from(args: argparse.Namespace) -> Settings:
     given: dict[str, Any] = {k: getattr(args, k) for k in _FLAGS if getattr(args, k) is not None}
     if args.no_3d:
         given["view3d"] = False
+    if args.gcs_probe_channels is not None:
+        given["gcs_probe_channels"] = tuple(args.gcs_probe_channels)
     return ensure_token(Settings(**given))
 
 

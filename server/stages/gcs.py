@@ -21,7 +21,6 @@ import math
 import statistics
 import time
 from collections.abc import Callable
-from dataclasses import replace
 from typing import TYPE_CHECKING
 
 from server.gcs import Connection, Controller, ControllerError, GCSError, parse_address
@@ -301,9 +300,10 @@ class GCSStage:
         self._watch_probes(readings.probe_um)
         if not code:
             return readings
-        if code == STOPPED and self._stop_error_due:  # our own #24: report, do not raise
+        if code == STOPPED and self._stop_error_due:  # our own #24: success, as GCS drivers do
             self._stop_error_due = False
-            return replace(readings, device_error=DeviceError(code, error_text(code), "#24"))
+            log.info("controller confirms the stop (error 10 after our #24)")
+            return readings
         command = sets[0].decode("cp1252").strip() if sets else "ERR?"
         error = DeviceError(code, error_text(code), command)
         self._last_sent = None  # the controller refused: it holds what it held

@@ -124,7 +124,7 @@ def test_emergency_stop_goes_out_while_another_thread_waits_for_an_answer() -> N
         stage.close()
 
 
-def test_the_stop_latches_until_rearm_and_its_error_10_is_reported_not_raised() -> None:
+def test_the_stop_latches_until_rearm_and_its_error_10_counts_as_success() -> None:
     with running_emulator() as emu:
         stage = _stage(emu)
         stage.connect()
@@ -133,8 +133,8 @@ def test_the_stop_latches_until_rearm_and_its_error_10_is_reported_not_raised() 
         held = stage.held_targets()
         moves = emu.device.counts["MOV"]
         r = stage.exchange(Actuators(9.0, 9.0, 9.0), 0.001)
-        assert r.device_error is not None
-        assert (r.device_error.code, r.device_error.command) == (10, "#24")
+        assert r.device_error is None  # error 10 after our own #24 is the stop confirmed
+        assert emu.device.error == 0  # read with ERR?, which cleared it
         assert stage.exchange(Actuators(9.0, 9.0, 9.0), 0.001).device_error is None
         assert emu.device.counts["MOV"] == moves  # latched: no target went out
         assert stage.held_targets() == held
