@@ -38,7 +38,8 @@ from server.events import EventBus
 from server.loop import ControlLoop
 from server.runs import RunManager
 from server.scene import start_scene
-from server.security import TokenMiddleware, authorized, ensure_token
+from server.security import authorized, ensure_token
+from server.security_setup import install_security
 from server.settings import VERSION, Settings
 from server.stages import LimitError, StageError, make_stage
 from server.store import Store
@@ -217,6 +218,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
         docs_url=None,  # served from local assets by install_docs: no CDN needed
         redoc_url=None,
+        strict_content_type=True,  # a JSON body must say so: no CSRF by text/plain forms
     )
     app.state.settings = settings
     app.add_exception_handler(StageError, _stage_error)
@@ -226,9 +228,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.include_router(module.router)
     install_docs(app)
     # --- 3D view: server/viser_proxy.py ---
-    app.include_router(viser_proxy.build_router(lambda c: authorized(c, settings.token_value())))
+    token, port = settings.token_value(), settings.port
+    app.include_router(viser_proxy.build_router(lambda c: authorized(c, token, port)))
     # --- end 3D view proxy ---
-    app.add_middleware(TokenMiddleware, token=settings.token_value())
+    install_security(app, settings)  # server/security_setup.py: Host, Origin, token, logs
     page = web_dir()
     if page is not None:  # after every API route: the static mount catches all paths
         app.router.routes.append(

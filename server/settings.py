@@ -36,6 +36,9 @@ class Settings(BaseSettings):
     loop_hz: float = Field(1000.0, gt=0, le=10_000, description="outer control-loop rate")
     ws_hz: float = Field(30.0, gt=0, le=200, description="websocket snapshot rate")
     token: SecretStr | None = Field(None, description="access token; required off loopback")
+    allowed_hosts: tuple[str, ...] = Field(
+        (), description="Host names served besides loopback and the bind address"
+    )
     clock: ClockKind = Field(
         "wall", description="'wall': a thread paces the loop; 'virtual': stepped on demand"
     )

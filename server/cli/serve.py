@@ -31,6 +31,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, help="noise seed of the simulated stage")
     parser.add_argument("--clock", choices=["wall", "virtual"], help=argparse.SUPPRESS)
     parser.add_argument("--no-3d", action="store_true", help="do not start the viser 3D scene")
+    parser.add_argument(
+        "--allowed-host",
+        action="append",
+        dest="allowed_hosts",
+        metavar="NAME",
+        help="also answer to this Host name (repeatable; loopback names always are)",
+    )
 
 
 def settings_from(args: argparse.Namespace) -> Settings:
@@ -38,6 +45,8 @@ def settings_from(args: argparse.Namespace) -> Settings:
     given: dict[str, Any] = {k: getattr(args, k) for k in _FLAGS if getattr(args, k) is not None}
     if args.no_3d:
         given["view3d"] = False
+    if getattr(args, "allowed_hosts", None):
+        given["allowed_hosts"] = tuple(args.allowed_hosts)
     return ensure_token(Settings(**given))
 
 
@@ -61,5 +70,13 @@ def main(args: argparse.Namespace) -> int:
         remote = url.replace("127.0.0.1", socket.gethostname(), 1)
         print(f"  from other machines: {remote}", flush=True)
         print("  bound beyond loopback: every request must carry the token", flush=True)
-    uvicorn.run(app, host=settings.host, port=settings.port, workers=1, log_level="info")
+    # No proxy headers: the event log names the real peer, never an X-Forwarded-For claim.
+    uvicorn.run(
+        app,
+        host=settings.host,
+        port=settings.port,
+        workers=1,
+        log_level="info",
+        proxy_headers=False,
+    )
     return 0

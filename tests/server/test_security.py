@@ -10,7 +10,7 @@ from pydantic import SecretStr
 from starlette.websockets import WebSocketDisconnect
 
 from server.app import create_app
-from server.security import COOKIE_NAME, ensure_token, url_with_token
+from server.security import TokenError, cookie_name, ensure_token, url_with_token
 from server.settings import Settings, is_loopback
 
 
@@ -36,8 +36,21 @@ def test_token_generated_only_off_loopback(tmp_path: Path) -> None:
     assert len(token) >= 24
     assert ensure_token(_settings(tmp_path, host="0.0.0.0")).token_value() != token  # random
     assert url_with_token(exposed) == f"http://127.0.0.1:8000/?token={token}"
-    given = _settings(tmp_path, host="0.0.0.0", token=SecretStr("s3cret"))
-    assert ensure_token(given).token_value() == "s3cret"
+    given = _settings(tmp_path, host="0.0.0.0", token=SecretStr("s3cret-of-16-chars"))
+    assert ensure_token(given).token_value() == "s3cret-of-16-chars"
+
+
+@pytest.mark.parametrize("token", ["", "   ", "short-token-15c"])
+def test_empty_or_short_token_off_loopback_is_refused(tmp_path: Path, token: str) -> None:
+    exposed = _settings(tmp_path, host="0.0.0.0", token=SecretStr(token))
+    with pytest.raises(TokenError, match="at least 16 characters"):
+        ensure_token(exposed)
+    with pytest.raises(TokenError):
+        create_app(exposed)
+
+
+def test_empty_token_on_loopback_means_none(tmp_path: Path) -> None:
+    assert ensure_token(_settings(tmp_path, token=SecretStr(""))).token is None
 
 
 @pytest.fixture
@@ -68,10 +81,13 @@ def test_bearer_query_and_cookie_are_accepted(guarded: tuple[TestClient, str]) -
     client, token = guarded
     with client:
         assert client.get("/api/health", headers={"Authorization": f"Bearer {token}"}).is_success
-        first = client.get("/", params={"token": token})
-        assert first.is_success
-        assert COOKIE_NAME in first.headers["set-cookie"]
+        first = client.get("/", params={"token": token, "view": "3d"}, follow_redirects=False)
+        assert first.status_code == 303  # to the clean URL: the token leaves the address bar
+        assert first.headers["location"] == "/?view=3d"
+        assert cookie_name(8000) + "=" in first.headers["set-cookie"]
         assert "HttpOnly" in first.headers["set-cookie"]
+        assert "SameSite=Strict" in first.headers["set-cookie"]
+        assert client.get(first.headers["location"]).is_success
         assert client.get("/api/state").is_success  # the cookie now carries it
         client.cookies.clear()
         assert client.get("/api/state").status_code == 401
