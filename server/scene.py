@@ -1,7 +1,8 @@
 """The viser 3D scene: the stage drawn with exaggerated deflection, and click-to-setpoint.
 
-One ``StageScene`` per process. It runs its own viser server on loopback (reached by
-browsers only through the ``/viser/`` proxy, which checks the token) and a render thread
+One ``StageScene`` per process. It runs its own viser server on a private Unix socket
+(``server.viser_uds``; reached by browsers only through the ``/viser/`` proxy, which
+checks the token, Host and Origin) and a render thread
 that reads the loop's frozen snapshots at up to ``rate_hz`` and pushes changed geometry
 inside ``server.atomic()``. It never writes to the stage except through the loop's
 public ``check`` and ``request_move``, the same validation the REST API uses.
@@ -22,11 +23,13 @@ import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import viser
 
+from server import viser_uds
 from server.loop import ControlLoop
 from server.settings import Settings
 from server.snapshot import StateSnapshot
@@ -82,8 +85,6 @@ class StageScene:
         workspace_xy_um: Callable[[float], FloatArray],
         stroke_um: tuple[float, float],
         click_gamma_urad: float,
-        host: str = "127.0.0.1",
-        port: int = 0,
         rate_hz: float = 30.0,
     ) -> None:
         if not 0 < rate_hz <= 30.0:
@@ -91,7 +92,8 @@ class StageScene:
         self._loop = loop
         self._workspace = workspace_xy_um
         self._stroke = stroke_um
-        self._host, self._port_asked, self._period_s = host, port, 1.0 / rate_hz
+        self._period_s = 1.0 / rate_hz
+        self._socket_path: Path | None = None  # viser's Unix socket, once started
         # Written by viser callbacks, read by the render thread: plain attributes.
         self.exaggeration = drawing.EXAGGERATION_DEFAULT
         self.click_gamma_urad = float(click_gamma_urad)
@@ -106,22 +108,28 @@ class StageScene:
         self._outline_key: tuple[float, float] | None = None
 
     @property
-    def port(self) -> int:
-        """The port viser actually bound (a busy one silently moves on)."""
-        if self._server is None:
+    def socket_path(self) -> Path:
+        """The Unix socket viser serves on (``server.viser_uds``): the proxy's way in."""
+        if self._server is None or self._socket_path is None:
             raise RuntimeError("scene not started")
-        return int(self._server.get_port())
+        return self._socket_path
 
     def start(self) -> None:
         # viser prints its own loopback URL whatever ``verbose`` says; browsers must use
         # the token-checked /viser/ proxy instead, so keep that address off the console.
+        # --- one door (issue 10): viser on a private Unix socket, never on TCP ---
+        viser_uds.install()
+        path = self._socket_path = viser_uds.private_socket_path()
+        viser_uds.probe_bind(path)
+        host = viser_uds.host_for(path)
         with contextlib.redirect_stdout(io.StringIO()):
-            self._server = viser.ViserServer(host=self._host, port=self._port_asked, verbose=False)
+            self._server = viser.ViserServer(host=host, port=0, verbose=False)
+        # --- end one door ---
         self._build(self._server)
         self.render()
         self._thread = threading.Thread(target=self._run, name="viser-scene", daemon=True)
         self._thread.start()
-        log.info("3D scene: viser on %s:%d, served to browsers at /viser/", self._host, self.port)
+        log.info("3D scene: viser on %s, served to browsers at /viser/", path)
 
     def stop(self) -> None:
         self._stop.set()
@@ -259,7 +267,8 @@ class StageScene:
         hit = drawing.ray_to_plane_mm(event.ray_origin, event.ray_direction, Z_CLICK_MM)
         if hit is None:
             return
-        outcome = self.click(hit)
+        who = viser_uds.client_identity(self._server, event.client.client_id)  # issue 10
+        outcome = self.click(hit, SOURCE if who is None else f"{who}#{SOURCE}")
         if outcome.refused is not None:
             event.client.add_notification(
                 "Setpoint refused", outcome.refused, color="red", auto_close_seconds=6.0
@@ -273,7 +282,7 @@ class StageScene:
                 auto_close_seconds=3.0,
             )
 
-    def click(self, point_mm: tuple[float, float]) -> ClickOutcome:
+    def click(self, point_mm: tuple[float, float], source: str = SOURCE) -> ClickOutcome:
         """Set the x-y setpoint from a base-plane point (mm), through the drawn factor.
 
         The pose is dry-run checked first; an unreachable one is refused, naming the
@@ -285,7 +294,7 @@ class StageScene:
             log.info("click at %s refused: %s", pose, why)
             return ClickOutcome(pose, why)
         try:
-            self._loop.request_move(pose, SOURCE)
+            self._loop.request_move(pose, source)
         except StageError as exc:  # the loop's own refusal: halted, faulted, held by a run
             return ClickOutcome(pose, str(exc) or type(exc).__name__)
         return ClickOutcome(pose, None)
@@ -377,7 +386,7 @@ class StageScene:
 
 
 def start_scene(loop: ControlLoop, settings: Settings) -> StageScene:
-    """The scene of the app's loop (``server.loop.ControlLoop``), started on loopback.
+    """The scene of the app's loop (``server.loop.ControlLoop``), on a private Unix socket.
 
     The workspace outline uses the loop's kinematics and the stage's stroke, exactly as
     ``GET /api/workspace`` does; clicks start at the γ where the x-y section is widest.
@@ -389,7 +398,6 @@ def start_scene(loop: ControlLoop, settings: Settings) -> StageScene:
         workspace_xy_um=lambda g: workspace.section_xy_um(kin, stroke, g),
         stroke_um=(stroke.min_um, stroke.max_um),
         click_gamma_urad=round(0.5 * (g_lo + g_hi), 1),
-        port=settings.viser_port,
         rate_hz=min(30.0, float(settings.ws_hz)),
     )
     scene.start()

@@ -45,7 +45,6 @@ class Settings(BaseSettings):
     seed: int = Field(0, ge=0, description="seed of the simulated stage's noise")
     realtime: bool = Field(True, description="run the loop thread SCHED_FIFO when permitted")
     view3d: bool = Field(True, description="start the viser 3D scene")
-    viser_port: int = Field(8090, ge=1, le=65535, description="loopback port of viser")
 
     @property
     def loopback(self) -> bool:

@@ -1,11 +1,13 @@
-"""``/viser/``: the HTTP and websocket proxy to the loopback viser server.
+"""``/viser/``: the HTTP and websocket proxy to viser's private Unix socket.
 
-Browsers never reach viser directly (it binds 127.0.0.1 on a port of its own); they load
-its client from ``/viser/`` and the client opens its websocket at its own page URL
-(``/viser``), both through FastAPI, so the access token guards the 3D view and its clicks
-like every other route. The websocket subprotocol ``viser-v<version>`` is passed through
-unchanged: viser refuses a client without it. The token check is injected (the app passes
-``server.security``'s), which keeps this module free of the settings.
+Browsers never reach viser directly (it listens on a 0600 Unix socket, ``server.viser_uds``,
+and on no TCP port); they load its client from ``/viser/`` and the client opens its
+websocket at its own page URL (``/viser``), both through FastAPI, so the Host, Origin and
+token checks guard the 3D view and its clicks like every other route. The websocket
+subprotocol ``viser-v<version>`` is passed through unchanged: viser refuses a client
+without it. Each bridged websocket names its browser's operator to viser in a header
+(clicks are logged with it) and is logged itself, with the browser's address. The token
+check is injected (the app passes ``server.security``'s).
 """
 
 from __future__ import annotations
@@ -21,7 +23,9 @@ from fastapi import APIRouter, HTTPException, Request, WebSocket
 from fastapi.responses import RedirectResponse, Response
 from starlette.requests import HTTPConnection
 from starlette.websockets import WebSocketDisconnect
-from websockets.asyncio.client import ClientConnection, connect
+from websockets.asyncio.client import ClientConnection, unix_connect
+
+from server import identity, viser_uds
 
 log = logging.getLogger(__name__)
 
@@ -30,10 +34,18 @@ POLICY_VIOLATION = 1008  # websocket close code: the token was missing or wrong
 _PASSED_HEADERS = ("content-type", "content-encoding", "content-length", "cache-control")
 
 
-def viser_port(conn: HTTPConnection) -> int | None:
-    """The port of the running viser server, None when the 3D view is off."""
+def viser_socket(conn: HTTPConnection) -> str | None:
+    """The Unix socket of the running viser server, None when the 3D view is off."""
     scene = getattr(conn.app.state, "scene", None)
-    return None if scene is None else int(scene.port)
+    return None if scene is None else str(scene.socket_path)
+
+
+def _who(conn: HTTPConnection) -> str:
+    return identity.identity(conn, int(conn.app.state.settings.port))
+
+
+def _peer(conn: HTTPConnection) -> str:
+    return f"{conn.client.host}:{conn.client.port}" if conn.client else "unknown"
 
 
 def build_router(token_ok: TokenCheck) -> APIRouter:
@@ -51,10 +63,10 @@ def build_router(token_ok: TokenCheck) -> APIRouter:
         """The viser client's files, fetched from the loopback server as they are."""
         if not token_ok(request):
             raise HTTPException(401, "missing or wrong access token")
-        port = viser_port(request)
-        if port is None:
+        sock = viser_socket(request)
+        if sock is None:
             raise HTTPException(503, "the 3D view is not running (view3d is off)")
-        return await _fetch(port, path, request)
+        return await _fetch(sock, path, request)
 
     @router.websocket("/viser")
     async def viser_ws(websocket: WebSocket) -> None:
@@ -62,22 +74,29 @@ def build_router(token_ok: TokenCheck) -> APIRouter:
         if not token_ok(websocket):
             await websocket.close(code=POLICY_VIOLATION, reason="missing or wrong access token")
             return
-        port = viser_port(websocket)
-        if port is None:
+        sock = viser_socket(websocket)
+        if sock is None:
             await websocket.close(code=1013, reason="the 3D view is not running")
             return
-        await _bridge(websocket, port)
+        bus = websocket.app.state.bus
+        who, peer = _who(websocket), _peer(websocket)
+        bus.publish("viser_open", f"{who}#viser", client=peer)
+        try:
+            await _bridge(websocket, sock, who)
+        finally:
+            bus.publish("viser_close", f"{who}#viser", client=peer)
 
     return router
 
 
-async def _fetch(port: int, path: str, request: Request) -> Response:
+async def _fetch(sock: str, path: str, request: Request) -> Response:
     # httpx would ask for gzip on its own; ask only for what the browser accepts.
     headers = {"accept-encoding": request.headers.get("accept-encoding", "identity")}
-    url = f"http://127.0.0.1:{port}/{path}"
+    url = f"http://viser/{path}"
+    transport = httpx.AsyncHTTPTransport(uds=sock)
     try:
         async with (
-            httpx.AsyncClient(timeout=10.0) as client,
+            httpx.AsyncClient(transport=transport, timeout=10.0) as client,
             client.stream("GET", url, headers=headers) as upstream,
         ):
             # Raw bytes: a gzip body stays gzip, with its Content-Encoding passed on.
@@ -89,11 +108,13 @@ async def _fetch(port: int, path: str, request: Request) -> Response:
     return Response(body, status_code=upstream.status_code, headers=passed)
 
 
-async def _bridge(websocket: WebSocket, port: int) -> None:
+async def _bridge(websocket: WebSocket, sock: str, who: str) -> None:
     offered = list(websocket.scope.get("subprotocols", []))
     try:
-        upstream = await connect(
-            f"ws://127.0.0.1:{port}/",
+        upstream = await unix_connect(
+            sock,
+            "ws://viser/",
+            additional_headers={viser_uds.CLIENT_HEADER: who},
             subprotocols=[websockets.Subprotocol(p) for p in offered] or None,
             max_size=None,
             compression=None,

@@ -11,13 +11,12 @@ from typing import Annotated
 from fastapi import Depends
 from starlette.requests import HTTPConnection
 
+from server import identity
 from server.api.convert import StateEncoder
 from server.loop import ControlLoop
 from server.runs import RunManager
 from server.settings import Settings
 from server.store import Store
-
-_MAX_CLIENT = 64
 
 
 async def get_loop(conn: HTTPConnection) -> ControlLoop:
@@ -46,10 +45,10 @@ async def get_encoder(conn: HTTPConnection) -> StateEncoder:
 
 
 async def client_name(conn: HTTPConnection) -> str:
-    """Who asked, for the event log: an ``X-Client`` header if given, else the peer address."""
-    named = conn.headers.get("x-client", "").strip()[:_MAX_CLIENT]
-    peer = conn.client.host if conn.client else "unknown"
-    return f"rest:{named}@{peer}" if named else f"rest:{peer}"
+    """Who asked, for control and the event log (``server.identity``): the operator's name
+    or ``script:<address>``, labelled with an ``X-Client`` header if given."""
+    settings: Settings = conn.app.state.settings
+    return identity.source(conn, settings.port)
 
 
 LoopDep = Annotated[ControlLoop, Depends(get_loop)]

@@ -14,15 +14,16 @@ from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
 from server.app import create_app
+from server.security import cookie_name
 from server.settings import Settings
-from server.testing import free_port, serve_in_thread
+from server.testing import serve_in_thread
 
 SUBPROTOCOL = f"viser-v{viser.__version__}"
 TOKEN = "proxy-test-token"
 
 
 def _settings(tmp_path: Path, **overrides: object) -> Settings:
-    return Settings(data_dir=tmp_path, viser_port=free_port(), **overrides)  # type: ignore[arg-type]
+    return Settings(data_dir=tmp_path, **overrides)  # type: ignore[arg-type]
 
 
 @pytest.fixture(scope="module")
@@ -87,13 +88,18 @@ def test_websocket_without_the_viser_subprotocol_gets_none(live: str) -> None:
 def test_token_guards_page_and_websocket(guarded: str) -> None:
     assert httpx.get(f"{guarded}/viser/").status_code == 401
     assert httpx.get(f"{guarded}/viser/?token=wrong").status_code == 401
-    ok = httpx.get(f"{guarded}/viser/?token={TOKEN}", headers={"accept-encoding": "identity"})
+    ok = httpx.get(
+        f"{guarded}/viser/?token={TOKEN}",
+        headers={"accept-encoding": "identity"},
+        follow_redirects=True,
+    )
     assert ok.status_code == 200
+    assert ok.url.query == b""  # redirected to the clean URL, the cookie set
     assert "<title>Viser</title>" in ok.text
     # Refused at the handshake, before viser sees it.
     with pytest.raises(InvalidStatus), connect(_ws_url(guarded), subprotocols=[SUBPROTOCOL]):
         pass
-    cookie = {"Cookie": f"microstage_token={TOKEN}"}
+    cookie = {"Cookie": f"{cookie_name(8000)}={TOKEN}"}
     with connect(
         _ws_url(guarded),
         subprotocols=[SUBPROTOCOL],

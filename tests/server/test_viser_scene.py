@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import socket
+import stat
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -17,14 +18,13 @@ from server.app import create_app
 from server.loop import ControlLoop
 from server.scene import StageScene, refusal_text
 from server.settings import Settings
-from server.testing import free_port
 from sim import drawing
 from sim.types import Pose
 
 
 @pytest.fixture
 def client(tmp_path: Path) -> Iterator[TestClient]:
-    settings = Settings(clock="virtual", data_dir=tmp_path, viser_port=free_port())
+    settings = Settings(clock="virtual", data_dir=tmp_path)
     with TestClient(create_app(settings)) as c:
         yield c
 
@@ -35,10 +35,14 @@ def scene(client: TestClient) -> StageScene:
     return sc
 
 
-def test_viser_listens_on_loopback_only(scene: StageScene) -> None:
-    with socket.create_connection(("127.0.0.1", scene.port), timeout=2):
-        pass
-    assert scene._host == "127.0.0.1"
+def test_viser_listens_on_a_private_unix_socket(scene: StageScene) -> None:
+    path = scene.socket_path
+    assert stat.S_ISSOCK(path.stat().st_mode)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert stat.S_IMODE(path.parent.stat().st_mode) == 0o700
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+        s.settimeout(2)
+        s.connect(str(path))
 
 
 def test_click_gamma_starts_mid_range(client: TestClient, scene: StageScene) -> None:

@@ -16,7 +16,7 @@ from playwright.sync_api import expect
 
 from server.app import create_app
 from server.settings import Settings
-from server.testing import free_port, serve_in_thread
+from server.testing import serve_in_thread
 
 # The 3D view renders on SwiftShader in the page's own process: on a loaded machine the
 # page's scripts can lag by seconds, which is slow, not wrong.
@@ -38,7 +38,7 @@ def browser() -> Iterator[Any]:
 def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     """The console on the simulated stage, wall clock, with the 3D view."""
     require_chromium()
-    settings = Settings(data_dir=tmp_path_factory.mktemp("web"), viser_port=free_port())
+    settings = Settings(data_dir=tmp_path_factory.mktemp("web"))
     with serve_in_thread(create_app(settings)) as url:
         yield url
 

@@ -13,7 +13,7 @@ from playwright.sync_api import expect
 
 from server.app import create_app
 from server.settings import Settings
-from server.testing import free_port, serve_in_thread
+from server.testing import serve_in_thread
 
 pytestmark = pytest.mark.browser
 TOKEN = "browser-token-1234"
@@ -23,7 +23,7 @@ TOKEN = "browser-token-1234"
 def guarded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     require_chromium()
     data: Path = tmp_path_factory.mktemp("guarded")
-    settings = Settings(data_dir=data, viser_port=free_port(), token=TOKEN)  # type: ignore[arg-type]
+    settings = Settings(data_dir=data, token=TOKEN)  # type: ignore[arg-type]
     with serve_in_thread(create_app(settings)) as url:
         yield url
 

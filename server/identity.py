@@ -1,0 +1,58 @@
+"""Who is asking: the name a page gave once, or ``script:<address>``, for control and the log.
+
+A page names its operator once (``POST /api/control/claim`` with a name); the name is
+kept in a cookie scoped like the token's (by port), so the page's requests, its
+websocket and the proxied 3D view all carry it. A client without one (curl, httpx, a lab
+script) is ``script:<its address>``. This is coordination, not authentication (the token
+is that): it decides who holds control and what the event log says.
+
+A *source* string, as the loop and the event log take it, is the identity, optionally
+followed by ``#<label>`` (an ``X-Client`` header, or ``viser`` for a click); control
+compares identities only (``holder_of``).
+"""
+
+from __future__ import annotations
+
+import re
+
+from starlette.requests import HTTPConnection
+
+OPERATOR_COOKIE_PREFIX = "microstage_operator_"
+OPERATOR_HEADER = "x-operator"
+SCRIPT_PREFIX = "script:"
+# No ":" (so never "script:..." or "run:..."), no "#" (the label separator).
+NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9 ._-]{0,31}$")
+_LABEL = re.compile(r"[^A-Za-z0-9 ._@/-]")
+_MAX_LABEL = 64
+
+
+def operator_cookie(port: int) -> str:
+    return f"{OPERATOR_COOKIE_PREFIX}{port}"
+
+
+def valid_name(name: str) -> bool:
+    return bool(NAME_PATTERN.fullmatch(name)) and not name.lower().startswith("script")
+
+
+def script_identity(host: str) -> str:
+    return f"{SCRIPT_PREFIX}{host}"
+
+
+def identity(conn: HTTPConnection, port: int) -> str:
+    """The operator's name (header, else cookie) when valid, else ``script:<peer address>``."""
+    for name in (conn.headers.get(OPERATOR_HEADER), conn.cookies.get(operator_cookie(port))):
+        if name is not None and valid_name(name.strip()):
+            return name.strip()
+    return script_identity(conn.client.host if conn.client else "unknown")
+
+
+def source(conn: HTTPConnection, port: int) -> str:
+    """The identity, labelled with the ``X-Client`` a script may give itself."""
+    label = _LABEL.sub("", conn.headers.get("x-client", ""))[:_MAX_LABEL].strip()
+    who = identity(conn, port)
+    return f"{who}#{label}" if label else who
+
+
+def holder_of(source_name: str) -> str:
+    """The identity in a source string: what control is held by."""
+    return source_name.partition("#")[0]
