@@ -14,14 +14,17 @@ compares identities only (``holder_of``).
 from __future__ import annotations
 
 import re
+from typing import TYPE_CHECKING
 
-from starlette.requests import HTTPConnection
+if TYPE_CHECKING:  # the stage process needs holder_of only, not the web stack
+    from starlette.requests import HTTPConnection
 
 OPERATOR_COOKIE_PREFIX = "microstage_operator_"
 OPERATOR_HEADER = "x-operator"
 SCRIPT_PREFIX = "script:"
-# No ":" (so never "script:..." or "run:..."), no "#" (the label separator).
-NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9 ._-]{0,31}$")
+# No ":" (so never "script:..." or "run:..."), no "#" (the label separator), no space
+# (a cookie value as it is).
+NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,31}$")
 _LABEL = re.compile(r"[^A-Za-z0-9 ._@/-]")
 _MAX_LABEL = 64
 
@@ -31,7 +34,7 @@ def operator_cookie(port: int) -> str:
 
 
 def valid_name(name: str) -> bool:
-    return bool(NAME_PATTERN.fullmatch(name)) and not name.lower().startswith("script")
+    return bool(NAME_PATTERN.fullmatch(name))
 
 
 def script_identity(host: str) -> str:

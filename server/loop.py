@@ -22,7 +22,8 @@ from typing import Literal
 import numpy as np
 
 from server.events import EventBus
-from server.loop_state import Command, Gate, Halt, Move, Reset, SetMode
+from server.identity import holder_of
+from server.loop_state import RUN_PREFIX, Command, ControlError, Gate, Halt, Move, Reset, SetMode
 from server.snapshot import ClockName, LatencyRing, LoopStats, StateSnapshot
 from server.stages import FaultError, NotConnectedError, Readings, SettleTimeoutError, Stage
 from sim.controller import Controller, ControllerOutput, LoopMode
@@ -287,11 +288,14 @@ class ControlLoop:
         """Validate and queue an absolute move; returns its move id.
 
         Raises LimitError (unreachable: names the actuator and limit), FaultError (faulted,
-        halted, or the stage is held by a run) or NotConnectedError, before anything moves.
+        halted, or the stage is held by a run), ControlError (another operator is in
+        control) or NotConnectedError, before anything moves.
         """
         with self._gate.lock:
             move_id = self._gate.admit(pose, self.check(pose), source)
+            took = self._gate.take_if_free(source)
             self._queue.put(Move(pose, move_id))
+        self._announce_control(took, None, source, forced=False)
         self.bus.publish("move", source, move_id=move_id, **pose._asdict())
         return move_id
 
@@ -303,15 +307,22 @@ class ControlLoop:
             base = self._gate.commanded
             pose = base._replace(**{_AXIS_FIELD[axis]: getattr(base, _AXIS_FIELD[axis]) + step})
             move_id = self._gate.admit(pose, self.check(pose), source)
+            took = self._gate.take_if_free(source)
             self._queue.put(Move(pose, move_id))
+        self._announce_control(took, None, source, forced=False)
         self.bus.publish("jog", source, move_id=move_id, axis=axis, step=step, **pose._asdict())
         return pose, move_id
 
     def set_mode(self, mode: LoopMode, source: str) -> None:
-        """Switch the end-effector loop (bumpless, in the controller), at any time."""
+        """Switch the end-effector loop (bumpless, in the controller); refused during a run
+        (but the run's own) and for anyone but the operator in control."""
         if mode not in ("open", "closed"):
             raise ValueError(f"unknown loop mode {mode!r}")
-        self._queue.put(SetMode(mode))
+        with self._gate.lock:
+            self._gate.may_act(source)
+            took = self._gate.take_if_free(source)
+            self._queue.put(SetMode(mode))
+        self._announce_control(took, None, source, forced=False)
         self.bus.publish("loop", source, mode=mode)
 
     def halt(self, source: str) -> None:
@@ -322,11 +333,15 @@ class ControlLoop:
         self.bus.publish("halt", source)
 
     def reset(self, source: str) -> None:
-        """Clear a halt or fault; the setpoint becomes where the stage stands."""
+        """Clear a halt or fault; the setpoint becomes where the stage stands. Refused
+        during a run and for anyone but the operator in control."""
         here = self.hold_pose(self._snapshot.strain_um)
         with self._gate.lock:
+            self._gate.may_act(source)
+            took = self._gate.take_if_free(source)
             self._gate.clear(here)
             self._queue.put(Reset(here))
+        self._announce_control(took, None, source, forced=False)
         self.bus.publish("reset", source)
 
     def reserve(self, owner: str) -> None:
@@ -371,6 +386,57 @@ class ControlLoop:
         if snap.halted:
             raise FaultError(f"the stage was halted during move {move_id}")
         return snap
+
+    # --- control (issue 10): who may act; forwarded by the stage process -------------
+
+    @property
+    def control_holder(self) -> str | None:
+        """The operator in control (an identity of ``server.identity``), None when free."""
+        return self._gate.holder
+
+    def claim_control(self, source: str, force: bool = False) -> str | None:
+        """Take control for ``source``'s identity; returns the previous holder.
+
+        Free or already ours: taken quietly. Held by another: ControlError unless
+        ``force``, and then taken, logged as forced and announced to every client, the
+        one who lost it included. A run in progress keeps the stage either way.
+        """
+        who = holder_of(source)
+        if who.startswith(RUN_PREFIX):
+            raise ValueError("a run cannot hold control")
+        with self._gate.lock:
+            previous = self._gate.holder
+            if previous is not None and previous != who and not force:
+                raise ControlError(f"{previous} is in control; claim with force to take it")
+            self._gate.holder = who
+        if previous != who:
+            self._announce_control(who, previous, source, forced=previous is not None)
+        return previous
+
+    def release_control(self, source: str) -> bool:
+        """Give control up; False (nothing changes) when ``source`` does not hold it."""
+        who = holder_of(source)
+        with self._gate.lock:
+            if self._gate.holder != who:
+                return False
+            self._gate.holder = None
+        self.bus.publish("control", source, holder=None, previous=who, forced=False)
+        return True
+
+    def reserve_for(self, owner: str, source: str) -> None:
+        """Hold the stage for run ``owner``, started by ``source``, who must be in control
+        (or take it, when free): one check, under the gate's lock."""
+        with self._gate.lock:
+            self._gate.may_act(source)
+            took = self._gate.take_if_free(source)
+            self._gate.reserve(owner)
+        self._announce_control(took, None, source, forced=False)
+
+    def _announce_control(
+        self, holder: str | None, previous: str | None, source: str, forced: bool
+    ) -> None:
+        if holder is not None:
+            self.bus.publish("control", source, holder=holder, previous=previous, forced=forced)
 
 
 _AXIS_FIELD: dict[str, str] = {"x": "x_um", "y": "y_um", "gamma": "gamma_urad"}

@@ -4,6 +4,13 @@ Callers (REST handlers, the 3D view, runs) must learn synchronously whether a mo
 refused, before the loop thread sees it. The gate keeps the commanded setpoint (so jogs
 queued back to back add up), the halt/fault/owner flags, and numbers the moves. All its
 methods are called with ``lock`` held.
+
+Two holds decide who may act (``may_act``); halt is never asked. A *run* holding the stage
+(``owner``) leaves only its own thread acting: moves, jogs, loop switches and resets are
+refused for everyone else, its starter included. The operator *in control* (``holder``,
+an identity of ``server.identity``) is the only one whose motion, loop switch, reset or
+run start is admitted; the first to act while nobody holds control takes it, and taking
+it from another holder is an explicit, logged act (``ControlLoop.claim_control``).
 """
 
 from __future__ import annotations
@@ -11,10 +18,19 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 
-from server.stages import FaultError, LimitError, NotConnectedError
+from server.identity import holder_of
+from server.stages import FaultError, LimitError, NotConnectedError, StageError
 from sim.controller import LoopMode
 from sim.types import Pose
 from sim.workspace import Reachability
+
+RUN_PREFIX = "run:"
+
+
+class ControlError(StageError):
+    """Refused because another operator holds control: take it explicitly to act."""
+
+    status_code = 409
 
 
 class Gate:
@@ -27,6 +43,7 @@ class Gate:
         self.fault: str | None = None
         self.connected = True
         self.owner: str | None = None
+        self.holder: str | None = None  # the operator in control (an identity)
         self._move_id = 0
 
     def admit(self, pose: Pose, reach: Reachability, source: str) -> int:
@@ -37,14 +54,36 @@ class Gate:
             raise FaultError(f"the stage is faulted ({self.fault}); POST /api/reset to clear")
         if self.halted:
             raise FaultError("the stage is halted; POST /api/reset to resume")
-        if self.owner is not None and self.owner != source:
-            raise FaultError(f"the stage is held by {self.owner}; cancel it first")
+        self.may_act(source)
         limiting = reach.limiting
         if limiting is not None:
             raise LimitError(f"unreachable pose: {limiting.describe()}", reach.violations)
         self._move_id += 1
         self.commanded = pose
         return self._move_id
+
+    def may_act(self, source: str) -> None:
+        """Raise unless ``source`` may move, switch the loop or reset (halt never asks)."""
+        if self.owner is not None:
+            if source != self.owner:
+                raise FaultError(
+                    f"the stage is held by {self.owner}: only halt and cancel act until it ends"
+                )
+            return
+        who = holder_of(source)
+        if self.holder is not None and who != self.holder:
+            raise ControlError(
+                f"{self.holder} is in control; take control explicitly "
+                "(POST /api/control/claim with force) to act"
+            )
+
+    def take_if_free(self, source: str) -> str | None:
+        """Give control to ``source`` when nobody holds it; the new holder, or None."""
+        who = holder_of(source)
+        if self.holder is not None or who.startswith(RUN_PREFIX):
+            return None
+        self.holder = who
+        return who
 
     def set_fault(self, message: str, connected: bool) -> None:
         with self.lock:

@@ -8,6 +8,7 @@ thread, which only calls the loop's public API, exactly as a lab script would.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 from collections.abc import Callable, Sequence
@@ -109,7 +110,7 @@ class RunManager:
             run_id = self._store.create_run(params.kind, params.__dict__, source)
             owner = f"run:{run_id}"
             try:
-                loop.reserve(owner)
+                loop.reserve_for(owner, source)
             except StageError as exc:
                 self._store.finish_run(run_id, "failed", str(exc))
                 raise
@@ -162,8 +163,9 @@ class RunManager:
             log.exception("run %d failed", run_id)
             status, message = "failed", f"{type(exc).__name__}: {exc}"
         finally:
+            with contextlib.suppress(StageError):  # while still the owner: nobody else may
+                loop.set_mode(mode_before, owner)
             loop.release(owner)
-            loop.set_mode(mode_before, owner)
             self._store.finish_run(run_id, status, message)
             self._bus.publish("run_finished", owner, run_id=run_id, status=status, message=message)
 
@@ -190,8 +192,12 @@ class RunManager:
             raise FaultError(snap.fault or "halted")
         if cancelled():
             raise _CancelledError("cancelled by request")
+        if snap.mode != mode:  # the gate should make this impossible: never mislabel a point
+            raise RunIntegrityError(
+                f"point {idx} of the {mode}-loop series was taken in {snap.mode} loop"
+            )
         record = point_record(desired, snap, settled and snap.on_target)
-        self._store.add_point(run_id, mode, idx, record)
+        self._store.add_point(run_id, snap.mode, idx, record)  # the mode it was taken in
         self._bus.publish(
             "run_progress", owner, run_id=run_id, loop=mode, idx=idx, n=p.n, point=record
         )
@@ -199,3 +205,7 @@ class RunManager:
 
 class _CancelledError(Exception):
     pass
+
+
+class RunIntegrityError(Exception):
+    """A point would not be what its run says it is (e.g. taken in the other loop mode)."""

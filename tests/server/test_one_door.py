@@ -14,6 +14,7 @@ import viser
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
+from server import viser_uds
 from server.app import create_app
 from server.settings import Settings
 from server.testing import serve_in_thread
@@ -84,3 +85,35 @@ def test_another_site_cannot_open_the_view_websocket(live: tuple[str, object], o
     ):
         pass
     assert info.value.response.status_code == 403
+
+
+def test_viser_knows_whose_browser_each_connection_is(live: tuple[str, object]) -> None:
+    """The proxy names the operator to viser (a click's source) and logs the browser."""
+    url, (app, _) = live  # type: ignore[misc]
+    scene = app.state.scene
+    ws_url = url.replace("http://", "ws://") + "/viser"
+    cookie = {"Cookie": "microstage_operator_8000=alice"}
+    with connect(
+        ws_url, subprotocols=[SUBPROTOCOL], additional_headers=cookie, open_timeout=10
+    ) as ws:
+        assert isinstance(ws.recv(timeout=10), bytes)
+        ids = list(scene._server._websock_server._live_connections)
+        who = {viser_uds.client_identity(scene._server, i) for i in ids}
+        assert "alice" in who
+        local = ws.local_address
+    opened = [e for e in app.state.bus.since(0) if e.kind == "viser_open"]
+    assert any(
+        e.source == "alice#viser" and e.data["client"] == f"{local[0]}:{local[1]}" for e in opened
+    )
+
+
+def test_a_click_acts_for_its_operator_only(live: tuple[str, object]) -> None:
+    url, (app, _) = live  # type: ignore[misc]
+    scene = app.state.scene
+    r = httpx.post(f"{url}/api/control/claim", json={"force": True}, headers={"X-Operator": "bob"})
+    assert r.json()["holder"] == "bob"
+    refused = scene.click((0.5, 0.5), "alice#viser")
+    assert refused.refused is not None
+    assert "bob is in control" in refused.refused
+    assert scene.click((0.5, 0.5), "bob#viser").refused is None
+    httpx.post(f"{url}/api/control/release", headers={"X-Operator": "bob"})

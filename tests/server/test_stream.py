@@ -66,7 +66,7 @@ def test_moves_and_faults_arrive_as_events(
         ]
         event = _event(ws, "move")
         assert event["data"]["move_id"] == move_id
-        assert event["source"].startswith("rest:")
+        assert event["source"].startswith("script:")
 
         def broken(*args: object) -> None:
             raise OSError("amplifier not answering")
@@ -85,7 +85,7 @@ def test_many_clients_each_get_the_stream(client: TestClient) -> None:
             assert _next(ws, "state")["type"] == "state"
         client.post("/api/halt")
         for ws in opened:
-            assert _event(ws, "halt")["source"].startswith("rest:")
+            assert _event(ws, "halt")["source"].startswith("script:")
     finally:
         for s in sessions:
             s.__exit__(None, None, None)
