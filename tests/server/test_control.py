@@ -81,10 +81,11 @@ def test_the_one_who_lost_control_is_told_on_the_stream(client: TestClient) -> N
     client.post("/api/control/claim", headers=ALICE)
     with client.websocket_connect("/ws", headers=ALICE) as alice_page:
         client.post("/api/control/claim", json={"force": True}, headers=BOB)
-        for _ in range(200):
+        for _ in range(300):  # ~10 s of 30 Hz state frames
             msg = alice_page.receive_json()
-            if msg["type"] == "event" and msg["data"]["kind"] == "control":
-                break
+            kind = msg["data"].get("kind") if msg["type"] == "event" else None
+            if kind == "control" and msg["data"]["data"]["previous"] == "alice":
+                break  # not alice's own claim, which the stream may replay first
         else:
             pytest.fail("no control event reached the page that lost control")
     assert msg["data"]["data"] == {"holder": "bob", "previous": "alice", "forced": True}
