@@ -42,7 +42,7 @@ from server.security import authorized, ensure_token
 from server.security_setup import install_security
 from server.settings import VERSION, Settings
 from server.stages import LimitError, StageError, make_stage
-from server.store import Store
+from server.store import StorageError, Store
 from sim.controller import Controller, ControllerConfig
 from sim.linear import LinearKinematics
 
@@ -151,6 +151,11 @@ async def _stage_error(request: Request, exc: Exception) -> JSONResponse:
     return JSONResponse(body, status_code=exc.status_code)
 
 
+async def _storage_error(request: Request, exc: Exception) -> JSONResponse:
+    """Nothing can be recorded (disk full, read-only): 503, so nothing runs unrecorded."""
+    return JSONResponse({"detail": str(exc), "error": "StorageError"}, status_code=503)
+
+
 def _finite(value: Any) -> Any:
     """JSON cannot carry NaN or infinity: echo such an input back as text."""
     if isinstance(value, float) and not math.isfinite(value):
@@ -222,6 +227,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.add_exception_handler(StageError, _stage_error)
+    app.add_exception_handler(StorageError, _storage_error)  # issue 10: loud, JSON 503
     app.add_exception_handler(RequestValidationError, _invalid)
     app.add_exception_handler(StarletteHTTPException, _http_error)
     for module in (state, motion, runs, ws, control):  # control: issue 10

@@ -22,7 +22,8 @@ from server.store import Store
 
 log = logging.getLogger(__name__)
 
-UNLOGGED_KINDS = frozenset({"run_progress"})
+# storage_fault: it says the log cannot be written, so it is streamed only.
+UNLOGGED_KINDS = frozenset({"run_progress", "storage_fault"})
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,16 @@ class EventBus:
         with self._lock:
             return [e for e in self._ring if e.seq > seq]
 
+    def _append(self, batch: list[Event]) -> None:
+        assert self._store is not None
+        failing_before = self._store.write_error is not None
+        try:
+            self._store.append_events([(e.wall_s, e.kind, e.source, e.data) for e in batch])
+        except Exception as exc:
+            log.exception("could not log %d event(s)", len(batch))
+            if not failing_before:  # tell every page once per outage, not per batch
+                self.publish("storage_fault", "store", message=str(exc), lost=len(batch))
+
     def _write(self) -> None:
         assert self._store is not None
         while True:
@@ -102,9 +113,6 @@ class EventBus:
                 else:
                     batch.append(item)
             if batch:
-                try:
-                    self._store.append_events([(e.wall_s, e.kind, e.source, e.data) for e in batch])
-                except Exception:
-                    log.exception("could not log %d event(s)", len(batch))
+                self._append(batch)
             if done:
                 return

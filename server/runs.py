@@ -19,7 +19,7 @@ from server.events import EventBus
 from server.loop import ControlLoop
 from server.snapshot import StateSnapshot
 from server.stages import FaultError, StageError
-from server.store import Store
+from server.store import StorageError, Store
 from sim.controller import LoopMode
 from sim.experiments.random_points import PointResult, draw_points, summarize
 from sim.types import POSE_FIELDS, Pose
@@ -107,6 +107,9 @@ class RunManager:
         with self._lock:
             if self.active_id is not None:
                 raise FaultError(f"run {self.active_id} is in progress; cancel it first")
+            failing = self._store.write_error
+            if failing is not None:  # its points would be lost: run nothing unrecorded
+                raise StorageError(f"storage is failing, no run can be recorded: {failing}")
             run_id = self._store.create_run(params.kind, params.__dict__, source)
             owner = f"run:{run_id}"
             try:
@@ -166,7 +169,10 @@ class RunManager:
             with contextlib.suppress(StageError):  # while still the owner: nobody else may
                 loop.set_mode(mode_before, owner)
             loop.release(owner)
-            self._store.finish_run(run_id, status, message)
+            try:
+                self._store.finish_run(run_id, status, message)
+            except StorageError:  # already remembered for health; the event still goes out
+                log.exception("run %d: could not record its end (%s)", run_id, status)
             self._bus.publish("run_finished", owner, run_id=run_id, status=status, message=message)
 
     def _visit(

@@ -5,6 +5,12 @@ crash loses nothing completed) and ``events`` (moves, loop changes, halts, fault
 wall time and client). A run still marked running when the store opens was interrupted by
 a crash and is marked so. One connection shared by threads behind a lock: writes are
 small and rare next to SQLite's speed.
+
+Storage faults are loud: a data directory that is missing (with its parent) or read-only
+fails at start-up naming the path (``check_data_dir``); a write that fails later (disk
+full, read-only remount) raises ``StorageError`` and is remembered (``write_error``, the
+count of lost event rows) until a write succeeds again, for ``/api/health`` to report.
+The WAL is truncated back to ``WAL_LIMIT_BYTES`` after each checkpoint.
 """
 
 from __future__ import annotations
@@ -13,7 +19,9 @@ import csv
 import io
 import json
 import logging
+import os
 import sqlite3
+import tempfile
 import threading
 import time
 from collections.abc import Iterator, Mapping, Sequence
@@ -25,6 +33,7 @@ from typing import Any
 log = logging.getLogger(__name__)
 
 DB_NAME = "microstage.sqlite3"
+WAL_LIMIT_BYTES = 16 * 1024 * 1024
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
@@ -56,6 +65,36 @@ CREATE TABLE IF NOT EXISTS events (
 RUN_STATUSES = ("running", "completed", "cancelled", "failed", "interrupted")
 
 
+class StorageError(Exception):
+    """The data directory or database cannot be written: nothing can be recorded."""
+
+
+def check_data_dir(data_dir: Path) -> None:
+    """Create ``data_dir`` if only it is missing, then prove it writable; else StorageError.
+
+    A missing parent is not created: a typo or an unmounted disk must not silently put
+    the lab's records somewhere else.
+    """
+    path = data_dir.absolute()
+    if not path.exists():
+        if not path.parent.is_dir():
+            raise StorageError(f"data directory {path} is missing, and so is {path.parent}")
+        try:
+            path.mkdir()
+        except OSError as exc:
+            raise StorageError(f"data directory {path} cannot be created: {exc}") from exc
+    if not path.is_dir():
+        raise StorageError(f"data directory {path} is not a directory")
+    try:
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        raise StorageError(f"data directory {path} is not writable: {exc}") from exc
+    db = path / DB_NAME
+    if db.exists() and not os.access(db, os.W_OK):
+        raise StorageError(f"database {db} is read-only")
+
+
 @dataclass(frozen=True)
 class RunRecord:
     """A run as stored: its parameters are the request that started it."""
@@ -74,14 +113,17 @@ class Store:
     """Runs, points and the event log in one SQLite file."""
 
     def __init__(self, data_dir: Path) -> None:
-        data_dir.mkdir(parents=True, exist_ok=True)
+        check_data_dir(data_dir)
         self.path = data_dir / DB_NAME
         self._lock = threading.Lock()
+        self.write_error: str | None = None  # the last write's failure, until one succeeds
+        self.lost_events = 0
         self._db: sqlite3.Connection | None = sqlite3.connect(
             self.path, check_same_thread=False, isolation_level=None
         )
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=NORMAL")
+        self._db.execute(f"PRAGMA journal_size_limit={WAL_LIMIT_BYTES}")
         self._db.executescript(_SCHEMA)
         n = self._exec(
             "UPDATE runs SET status='interrupted', message='the server stopped during the run'"
@@ -101,6 +143,22 @@ class Store:
         with self._conn() as db:
             return db.execute(sql, args)
 
+    def _write(self, sql: str, args: Sequence[Any] = ()) -> sqlite3.Cursor:
+        """One autocommitted write; a failure is remembered and raised as StorageError."""
+        with self._writing():
+            return self._exec(sql, args)
+
+    @contextmanager
+    def _writing(self, rows: int = 0) -> Iterator[None]:
+        try:
+            yield
+        except sqlite3.Error as exc:
+            self.lost_events += rows
+            self.write_error = f"{self.path}: {exc}"
+            log.error("storage write failed: %s", self.write_error)
+            raise StorageError(f"cannot write {self.path}: {exc}") from exc
+        self.write_error = None
+
     def _query(self, sql: str, args: Sequence[Any] = ()) -> list[tuple[Any, ...]]:
         with self._conn() as db:
             return db.execute(sql, args).fetchall()
@@ -116,12 +174,17 @@ class Store:
     def append_events(self, rows: Sequence[tuple[float, str, str, Mapping[str, Any]]]) -> None:
         """Append (wall_s, kind, source, data) rows in one transaction."""
         encoded = [(w, k, s, json.dumps(d, allow_nan=False)) for w, k, s, d in rows]
-        with self._conn() as db:
+        with self._writing(len(rows)), self._conn() as db:
             db.execute("BEGIN")
-            db.executemany(
-                "INSERT INTO events (wall_s, kind, source, data) VALUES (?, ?, ?, ?)", encoded
-            )
-            db.execute("COMMIT")
+            try:
+                db.executemany(
+                    "INSERT INTO events (wall_s, kind, source, data) VALUES (?, ?, ?, ?)", encoded
+                )
+                db.execute("COMMIT")
+            except sqlite3.Error:
+                if db.in_transaction:
+                    db.execute("ROLLBACK")
+                raise
 
     def events(self, limit: int = 100) -> list[dict[str, Any]]:
         """The latest events, newest first."""
@@ -137,7 +200,7 @@ class Store:
     # --- runs -----------------------------------------------------------------
 
     def create_run(self, kind: str, params: Mapping[str, Any], source: str) -> int:
-        cur = self._exec(
+        cur = self._write(
             "INSERT INTO runs (kind, params, status, source, created_s) VALUES (?, ?, ?, ?, ?)",
             (kind, json.dumps(params), "running", source, time.time()),
         )
@@ -147,14 +210,14 @@ class Store:
     def finish_run(self, run_id: int, status: str, message: str | None = None) -> None:
         if status not in RUN_STATUSES:
             raise ValueError(f"unknown run status {status!r}")
-        self._exec(
+        self._write(
             "UPDATE runs SET status=?, finished_s=?, message=? WHERE id=?",
             (status, time.time(), message, run_id),
         )
 
     def add_point(self, run_id: int, loop: str, idx: int, data: Mapping[str, Any]) -> None:
         """Persist one settled point at once (autocommit), so a crash cannot lose it."""
-        self._exec(
+        self._write(
             "INSERT INTO points (run_id, idx, loop, data) VALUES (?, ?, ?, ?)",
             (run_id, idx, loop, json.dumps(data, allow_nan=False)),
         )

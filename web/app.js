@@ -102,6 +102,9 @@ function onEvent(ev) {
   if (ev.kind === "fault") showMessage(`Fault: ${ev.data.message || JSON.stringify(ev.data)}`);
   if (ev.kind.startsWith("run_") && ev.data.run_id === ui.runId) scheduleRunFetch();
   if (ev.kind === "run_finished") loadRuns();
+  // issue 10: storage faults and a forced hand-over of control are shown to every page
+  if (ev.kind === "storage_fault") showMessage(`Storage failing, nothing is being recorded: ${ev.data.message}`);
+  if (ev.kind === "control" && ev.data.forced) showMessage(`${ev.data.holder} took control from ${ev.data.previous}`, "info");
 }
 
 function setPill(id, text, kind) {

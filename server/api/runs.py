@@ -50,7 +50,10 @@ def _record(store: Store, run_id: int) -> RunRecord:
     return rec
 
 
-_BUSY: dict[int | str, dict[str, Any]] = {409: {"model": ErrorOut}}
+_BUSY: dict[int | str, dict[str, Any]] = {
+    409: {"model": ErrorOut},
+    503: {"model": ErrorOut, "description": "the store cannot be written"},
+}
 
 
 @router.post("", response_model=RunCreatedOut, status_code=201, responses=_BUSY)

@@ -130,8 +130,15 @@ class StateOut(BaseModel):
     loop_stats: LoopStatsOut
 
 
+class StorageOut(BaseModel):
+    ok: bool
+    error: str | None = Field(None, description="why the last write failed, until one succeeds")
+    lost_events: int = Field(0, description="event-log rows that could not be written")
+
+
 class HealthOut(BaseModel):
-    status: Literal["ok", "fault", "halted", "disconnected"]
+    status: Literal["ok", "fault", "halted", "disconnected", "storage_error"]
+    storage: StorageOut
     stage: str
     version: str
     loop_running: bool

@@ -7,8 +7,8 @@ from typing import Annotated
 from fastapi import APIRouter, Query
 from fastapi.responses import Response
 
-from server.api.deps import EncoderDep, LoopDep
-from server.api.schemas import MAX_URAD, HealthOut, StateOut, WorkspaceOut
+from server.api.deps import EncoderDep, LoopDep, StoreDep
+from server.api.schemas import MAX_URAD, HealthOut, StateOut, StorageOut, WorkspaceOut
 from server.settings import VERSION
 from sim.workspace import extremes, section_xy_um
 
@@ -16,20 +16,24 @@ router = APIRouter(prefix="/api", tags=["state"])
 
 
 @router.get("/health", response_model=HealthOut)
-async def health(loop: LoopDep) -> HealthOut:
-    """Whether the process, the loop and the stage are well."""
+async def health(loop: LoopDep, store: StoreDep) -> HealthOut:
+    """Whether the process, the loop, the stage and the storage are well."""
     s = loop.snapshot()
+    failing = store.write_error
     status = (
         "disconnected"
         if not s.connected
         else "fault"
         if s.fault
+        else "storage_error"
+        if failing
         else "halted"
         if s.halted
         else "ok"
     )
     return HealthOut(
         status=status,
+        storage=StorageOut(ok=failing is None, error=failing, lost_events=store.lost_events),
         stage=loop.stage.info.kind,
         version=VERSION,
         loop_running=loop.running,

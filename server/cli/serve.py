@@ -14,6 +14,7 @@ from pydantic import ValidationError
 
 from server.security import ensure_token, url_with_token
 from server.settings import Settings, unknown_environment
+from server.store import StorageError, check_data_dir
 
 NAME = "serve"
 HELP = "serve the console (REST API, websocket, page) on the simulated stage"
@@ -59,6 +60,11 @@ def main(args: argparse.Namespace) -> int:
         settings = settings_from(args)
     except (ValidationError, ValueError) as exc:
         print(f"microstage serve: invalid settings:\n{exc}", file=sys.stderr)
+        return 2
+    try:  # before the banner: an operator must not be sent to a console that records nothing
+        check_data_dir(settings.data_dir)
+    except StorageError as exc:
+        print(f"microstage serve: {exc}", file=sys.stderr)
         return 2
     from server.app import create_app
 
