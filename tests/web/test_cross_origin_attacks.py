@@ -27,8 +27,10 @@ async (target) => {
   const out = {};
   const ws = target.replace("http://", "ws://");
   const post = async (name, path, init) => {
-    try { await fetch(target + path, { method: "POST", mode: "no-cors", ...init }); out[name] = "sent"; }
-    catch (e) { out[name] = "blocked: " + e; }
+    try {
+      await fetch(target + path, { method: "POST", mode: "no-cors", ...init });
+      out[name] = "sent";
+    } catch (e) { out[name] = "blocked: " + e; }
   };
   await post("halt", "/api/halt", {});
   await post("reset_form", "/api/reset", {
@@ -38,8 +40,8 @@ async (target) => {
   await post("run", "/api/runs", { headers: { "Content-Type": "text/plain" },
     body: JSON.stringify({ n: 1, loop: "open" }) });
   try {  // PUT needs a CORS preflight, which the console refuses
-    await fetch(target + "/api/loop", { method: "PUT", headers: { "Content-Type": "application/json" },
-      body: JSON.stringify({ mode: "closed" }) });
+    await fetch(target + "/api/loop", { method: "PUT",
+      headers: { "Content-Type": "application/json" }, body: JSON.stringify({ mode: "closed" }) });
     out.loop = "answered";
   } catch (e) { out.loop = "blocked"; }
   try { await (await fetch(target + "/api/state")).json(); out.read_state = "read"; }
