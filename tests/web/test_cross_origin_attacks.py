@@ -140,9 +140,7 @@ def test_another_site_cannot_frame_the_console(
     context.close()
 
 
-def test_a_rebinding_name_gets_nothing_from_the_console(
-    rebinding_browser: Any, live: str
-) -> None:
+def test_a_rebinding_name_gets_nothing_from_the_console(rebinding_browser: Any, live: str) -> None:
     """``evil.test`` now resolves to the console's address: the page it serves would be
     same-origin with the console, so the Host header is the only thing left to refuse."""
     port = live.rsplit(":", 1)[1]
