@@ -32,18 +32,19 @@ from starlette.types import Scope
 
 import server
 from server import viser_proxy
-from server.api import controller, motion, recorder, runs, state, ws
+from server.api import control, controller, motion, recorder, runs, state, ws
 from server.api.convert import StateEncoder, violation_out
 from server.api.docs import install_docs
 from server.events import EventBus
 from server.limits import BodyLimit, brief_errors
 from server.scene import start_scene
-from server.security import TokenMiddleware, authorized, ensure_token
+from server.security import authorized, ensure_token
+from server.security_setup import install_security
 from server.settings import VERSION, Settings
 from server.stage_link import RemoteRuns, StageLink
 from server.stage_service import StageService
 from server.stages import LimitError, StageError
-from server.store import Store
+from server.store import StorageError, Store
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +75,7 @@ def _embedded(app: FastAPI, settings: Settings, parts: _Parts) -> None:
     app.state.store, app.state.bus = service.store, service.bus
     app.state.loop, app.state.runs = service.loop, service.runs
     app.state.processes = lambda: {"stage": service.process_info(), "web": {"pid": os.getpid()}}
+    app.state.storage = service.storage_status
     service.start()
     parts.stop.append(service.stop)
 
@@ -94,6 +96,7 @@ def _linked(app: FastAPI, settings: Settings, ipc_dir: Path, parts: _Parts) -> S
         return {"stage": stage, "web": {"pid": os.getpid()}}
 
     app.state.processes = processes
+    app.state.storage = lambda: link.storage  # the stage process writes; it says how that goes
     link.start()
     parts.stop += [store.close, link.stop]
     return link
@@ -143,6 +146,11 @@ async def _stage_error(request: Request, exc: Exception) -> JSONResponse:
         "violations": [violation_out(v).model_dump() for v in violations],
     }
     return JSONResponse(body, status_code=exc.status_code)
+
+
+async def _storage_error(request: Request, exc: Exception) -> JSONResponse:
+    """Nothing can be recorded (disk full, read-only): 503, so nothing runs unrecorded."""
+    return JSONResponse({"detail": str(exc), "error": "StorageError"}, status_code=503)
 
 
 def _finite(value: Any) -> Any:
@@ -213,18 +221,21 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
         docs_url=None,  # served from local assets by install_docs: no CDN needed
         redoc_url=None,
+        strict_content_type=True,  # a JSON body must say so: no CSRF by text/plain forms
     )
     app.state.settings = settings
     app.add_exception_handler(StageError, _stage_error)
+    app.add_exception_handler(StorageError, _storage_error)  # issue 10: loud, JSON 503
     app.add_exception_handler(RequestValidationError, _invalid)
     app.add_exception_handler(StarletteHTTPException, _http_error)
-    for module in (state, motion, runs, ws, controller, recorder):
+    for module in (state, motion, runs, ws, controller, recorder, control):
         app.include_router(module.router)
     install_docs(app)
     # --- 3D view: server/viser_proxy.py ---
-    app.include_router(viser_proxy.build_router(lambda c: authorized(c, settings.token_value())))
+    token, port = settings.token_value(), settings.port
+    app.include_router(viser_proxy.build_router(lambda c: authorized(c, token, port)))
     # --- end 3D view proxy ---
-    app.add_middleware(TokenMiddleware, token=settings.token_value())
+    install_security(app, settings)  # server/security_setup.py: Host, Origin, token, logs
     app.add_middleware(BodyLimit)  # outermost: nothing reads an oversized body
     page = web_dir()
     if page is not None:  # after every API route: the static mount catches all paths

@@ -34,13 +34,15 @@ class Settings(BaseSettings):
     loop_hz: float = Field(1000.0, gt=0, le=10_000, description="outer control-loop rate")
     ws_hz: float = Field(30.0, gt=0, le=200, description="websocket snapshot rate")
     token: SecretStr | None = Field(None, description="access token; required off loopback")
+    allowed_hosts: tuple[str, ...] = Field(
+        (), description="Host names served besides loopback and the bind address"
+    )
     clock: ClockKind = Field(
         "wall", description="'wall': a thread paces the loop; 'virtual': stepped on demand"
     )
     seed: int = Field(0, ge=0, description="seed of the simulated stage's noise")
     realtime: bool = Field(True, description="run the loop thread SCHED_FIFO when permitted")
     view3d: bool = Field(True, description="start the viser 3D scene")
-    viser_port: int = Field(8090, ge=1, le=65535, description="loopback port of viser")
     gcs_address: str | None = Field(None, description="HOST:PORT of a PI GCS 2.0 controller")
     gcs_probe_channels: tuple[int, int, int] = Field(
         (4, 5, 6), description="controller input channels of eddy-current probes 1-3"

@@ -66,6 +66,7 @@ class StageLink:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.process: dict[str, Any] = {}
+        self.storage: dict[str, Any] = {"ok": True, "error": None, "lost_events": 0}
         self._stage: _StageView | None = None
         self.kinematics = StageKinematics.default()
         self.rate_hz = 0.0
@@ -134,6 +135,7 @@ class StageLink:
                 snap = ipc.snapshot_from_wire(message["snapshot"])
                 for e in message["events"]:
                     self._bus.inject(ipc.event_from_wire(e))
+                self.storage = message["storage"]
                 with self._cond:
                     self._snapshot = snap
                     if self._down is not None:
@@ -228,6 +230,18 @@ class StageLink:
                     self._halt_sock.close()
                     self._halt_sock = None
         log.error("halt from %s could not reach the stage process (%s)", source, self._down)
+
+    @property
+    def control_holder(self) -> str | None:
+        holder = self.call("control_holder")
+        return None if holder is None else str(holder)
+
+    def claim_control(self, source: str, force: bool = False) -> str | None:
+        previous = self.call("claim_control", source=source, force=force)
+        return None if previous is None else str(previous)
+
+    def release_control(self, source: str) -> bool:
+        return bool(self.call("release_control", source=source))
 
     def controller_parameters(self) -> dict[str, Any]:
         result: dict[str, Any] = self.call("controller_get")

@@ -83,6 +83,11 @@ class StageService:
         self.store.close()
         sys.setswitchinterval(self._previous_switch_s)
 
+    def storage_status(self) -> dict[str, object]:
+        """Whether the store's writes succeed (``GET /api/health``'s ``storage``)."""
+        error = self.store.write_error
+        return {"ok": error is None, "error": error, "lost_events": self.store.lost_events}
+
     def process_info(self) -> dict[str, float | int]:
         return {
             "pid": self.pid,

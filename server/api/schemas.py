@@ -133,6 +133,12 @@ class StateOut(BaseModel):
     loop_stats: LoopStatsOut
 
 
+class StorageOut(BaseModel):
+    ok: bool
+    error: str | None = Field(None, description="why the last write failed, until one succeeds")
+    lost_events: int = Field(0, description="event-log rows that could not be written")
+
+
 class StageProcessOut(BaseModel):
     pid: int
     uptime_s: float
@@ -149,8 +155,9 @@ class ProcessesOut(BaseModel):
 
 
 class HealthOut(BaseModel):
-    status: Literal["ok", "fault", "halted", "disconnected"]
-    reason: str | None = Field(None, description="why not ok: the fault or the lost link")
+    status: Literal["ok", "fault", "halted", "disconnected", "storage_error"]
+    reason: str | None = Field(None, description="why not ok: the fault, the lost link, storage")
+    storage: StorageOut
     stage: str | None = Field(description="the backend's kind: sim, gcs, ...")
     identity: str = Field("", description="the device's identity, e.g. a controller's *IDN?")
     version: str

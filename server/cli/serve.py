@@ -19,6 +19,7 @@ from server.limits import uvicorn_limits
 from server.security import ensure_token, url_with_token
 from server.settings import Settings, unknown_environment
 from server.stages import available
+from server.store import StorageError, check_data_dir
 from server.supervisor import Supervisor
 
 NAME = "serve"
@@ -49,6 +50,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--single-process", action="store_true", help="run the loop inside the web process"
     )
+    parser.add_argument(
+        "--allowed-host",
+        action="append",
+        dest="allowed_hosts",
+        metavar="NAME",
+        help="also answer to this Host name (repeatable; loopback names always are)",
+    )
 
 
 def settings_from(args: argparse.Namespace) -> Settings:
@@ -58,6 +66,8 @@ def settings_from(args: argparse.Namespace) -> Settings:
         given["view3d"] = False
     if args.gcs_probe_channels is not None:
         given["gcs_probe_channels"] = tuple(args.gcs_probe_channels)
+    if getattr(args, "allowed_hosts", None):
+        given["allowed_hosts"] = tuple(args.allowed_hosts)
     return ensure_token(Settings(**given))
 
 
@@ -70,6 +80,11 @@ def main(args: argparse.Namespace) -> int:
         settings = settings_from(args)
     except (ValidationError, ValueError) as exc:
         print(f"microstage serve: invalid settings:\n{exc}", file=sys.stderr)
+        return 2
+    try:  # before the banner: an operator must not be sent to a console that records nothing
+        check_data_dir(settings.data_dir)
+    except StorageError as exc:
+        print(f"microstage serve: {exc}", file=sys.stderr)
         return 2
     url = url_with_token(settings)
     print(f"microstage console on the {settings.stage} stage: open {url}", flush=True)
