@@ -31,7 +31,7 @@ from starlette.types import Scope
 
 import server
 from server import viser_proxy
-from server.api import motion, runs, state, ws
+from server.api import events, motion, reach, runs, state, ws
 from server.api.convert import StateEncoder, violation_out
 from server.api.docs import install_docs
 from server.events import EventBus
@@ -222,7 +222,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_exception_handler(StageError, _stage_error)
     app.add_exception_handler(RequestValidationError, _invalid)
     app.add_exception_handler(StarletteHTTPException, _http_error)
-    for module in (state, motion, runs, ws):
+    for module in (state, motion, runs, ws, events, reach):
         app.include_router(module.router)
     install_docs(app)
     # --- 3D view: server/viser_proxy.py ---

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import csv
+import datetime
+import io
 from typing import Annotated, Any
 
 from fastapi import APIRouter, HTTPException, Path
@@ -90,10 +93,10 @@ def get_run(run_id: RunId, store: StoreDep) -> dict[str, Any]:
     responses={200: {"content": {"text/csv": {}}}, **_NOT_FOUND},
 )
 def run_csv(run_id: RunId, store: StoreDep) -> PlainTextResponse:
-    """The run's points as CSV (one column per unit-suffixed field)."""
-    _record(store, run_id)
+    """The run's points as CSV: the run's metadata, then one column per unit-suffixed field."""
+    rec = _record(store, run_id)
     return PlainTextResponse(
-        store.points_csv(run_id),
+        csv_with_metadata(store, rec),
         media_type="text/csv",
         headers={"Content-Disposition": f'attachment; filename="run-{run_id}.csv"'},
     )
@@ -106,3 +109,34 @@ def cancel_run(run_id: RunId, runs: RunsDep, store: StoreDep, client: ClientDep)
     if runs.cancel(run_id, client):
         return AckOut(message=f"run {run_id} cancelling")
     return AckOut(ok=False, message=f"run {run_id} is not running")
+
+
+def _stage_of(store: Store, created_s: float) -> str:
+    """The stage the run was taken on: that of the last server start before it."""
+    starts = [e for e in store.events(1000) if e["kind"] == "server_start"]
+    earlier = [e for e in starts if e["wall_s"] <= created_s]
+    return str(earlier[0]["data"].get("stage", "unknown")) if earlier else "unknown"
+
+
+def csv_with_metadata(store: Store, rec: RunRecord) -> str:
+    """Every row led by the run's id, seed, loop modes, start date (UTC) and stage.
+
+    Columns rather than comment lines, so any CSV reader (MATLAB, pandas, a spreadsheet)
+    keeps them without options.
+    """
+    started = datetime.datetime.fromtimestamp(rec.created_s, datetime.UTC)
+    meta = {
+        "run_id": rec.id,
+        "seed": rec.params["seed"],
+        "loops": rec.params["loop"],
+        "started_utc": started.isoformat(timespec="seconds"),
+        "stage": _stage_of(store, rec.created_s),
+    }
+    reader = csv.DictReader(io.StringIO(store.points_csv(rec.id)))
+    rows = list(reader)
+    fields = list(reader.fieldnames or [])
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=[*meta, *fields], lineterminator="\n")
+    writer.writeheader()
+    writer.writerows({**meta, **row} for row in rows)
+    return buf.getvalue()
