@@ -1,16 +1,16 @@
 """The viser 3D scene: the stage drawn with exaggerated deflection, and click-to-setpoint.
 
 One ``StageScene`` per process. It runs its own viser server on loopback (reached by
-browsers only through the ``/viser/`` proxy, which checks the token) and a render thread
-that reads the loop's frozen snapshots at up to ``rate_hz`` and pushes changed geometry
-inside ``server.atomic()``. It never writes to the stage except through the loop's
-public ``check`` and ``request_move``, the same validation the REST API uses.
+browsers only through the ``/viser/`` proxy, which checks the token), draws the static
+base once in the shared scene, gives every connected browser its own ``View``
+(``server/scene_view.py``: the moving parts and the controls, local to that client) and
+runs a render thread that reads the loop's frozen snapshots and pushes each view the
+changed geometry at that view's own rate, unless it is paused. It never writes to the
+stage except through the loop's public ``check`` and ``request_move``, the same
+validation the REST API uses.
 
 Scene units are mm in the stage frame, z up: the base lies below z = 0 and clicks meet
-the plane z = Z_CLICK_MM just above the platform (``sim.drawing``). Extending the scene
-means adding a handle in ``_build_*`` and updating it in ``_render_*``; both run on the
-render thread only, while viser callbacks (a thread pool, unordered) only set plain
-attributes or call the loop.
+the plane z = Z_CLICK_MM just above the platform (``sim.drawing``).
 """
 
 from __future__ import annotations
@@ -18,18 +18,18 @@ from __future__ import annotations
 import contextlib
 import io
 import logging
-import math
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import viser
 
+from server import scene_view
 from server.loop import ControlLoop
+from server.scene_view import Z_CLICK_MM, View
 from server.settings import Settings
-from server.snapshot import StateSnapshot
 from server.stages import StageError
 from sim import drawing, workspace
 from sim.types import FloatArray, Pose
@@ -37,16 +37,9 @@ from sim.workspace import Reachability
 
 log = logging.getLogger(__name__)
 
-Z_LINKS_MM = 2.0
-Z_PLATFORM_MM = 3.0
-# Clicks are taken in the plane the platform centre moves in, where the outline lies, so
-# a click on the drawn centre asks for exactly where the platform is (no parallax).
-Z_CLICK_MM = 3.2
-Z_GHOST_MM = 3.4
-HINGE_SCALE_URAD = 1500.0  # hinge rotation drawn at full colour (about the largest in use)
-OUTLINE_RGB = (235, 175, 0)
-PRESETS = ("×1", "×30", "×300", "×1000", "×5000")
+PRESETS = scene_view.PRESETS
 SOURCE = "viser"
+_LOCAL_READ_TIMEOUT_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -63,17 +56,8 @@ def refusal_text(result: Reachability) -> str | None:
     return None if limiting is None else limiting.describe()
 
 
-def _yaw_wxyz(angle_rad: float) -> FloatArray:
-    return np.array([math.cos(angle_rad / 2), 0.0, 0.0, math.sin(angle_rad / 2)])
-
-
-def _triangle_segments(corners_mm: FloatArray, z_mm: float) -> FloatArray:
-    p = np.column_stack([corners_mm, np.full(3, z_mm)])
-    return np.stack([p, np.roll(p, -1, axis=0)], axis=1).astype(np.float32)
-
-
 class StageScene:
-    """The 3D view of one stage, served by a loopback viser server."""
+    """The 3D view of one stage, served by a loopback viser server, one ``View`` a viewer."""
 
     def __init__(
         self,
@@ -92,18 +76,14 @@ class StageScene:
         self._workspace = workspace_xy_um
         self._stroke = stroke_um
         self._host, self._port_asked, self._period_s = host, port, 1.0 / rate_hz
-        # Written by viser callbacks, read by the render thread: plain attributes.
-        self.exaggeration = drawing.EXAGGERATION_DEFAULT
-        self.click_gamma_urad = float(click_gamma_urad)
-        self.drawn_factor = drawing.EXAGGERATION_DEFAULT  # what the last frame used
-        self.frames = 0
+        self.rate_hz = rate_hz
+        self.click_gamma_urad = float(click_gamma_urad)  # where each new view starts
         self._server: viser.ViserServer | None = None
-        self.handles: dict[str, Any] = {}  # viser handles by name, for tests and extensions
+        self.views: dict[int | str, View] = {}  # by viser client id
+        self._views_lock = threading.Lock()
         self._stop = threading.Event()
         self._render_lock = threading.Lock()
         self._thread: threading.Thread | None = None
-        self._last_key: tuple[Any, ...] | None = None
-        self._outline_key: tuple[float, float] | None = None
 
     @property
     def port(self) -> int:
@@ -112,13 +92,18 @@ class StageScene:
             raise RuntimeError("scene not started")
         return int(self._server.get_port())
 
+    @property
+    def server(self) -> viser.ViserServer:
+        if self._server is None:
+            raise RuntimeError("scene not started")
+        return self._server
+
     def start(self) -> None:
         # viser prints its own loopback URL whatever ``verbose`` says; browsers must use
         # the token-checked /viser/ proxy instead, so keep that address off the console.
         with contextlib.redirect_stdout(io.StringIO()):
             self._server = viser.ViserServer(host=self._host, port=self._port_asked, verbose=False)
         self._build(self._server)
-        self.render()
         self._thread = threading.Thread(target=self._run, name="viser-scene", daemon=True)
         self._thread.start()
         log.info("3D scene: viser on %s:%d, served to browsers at /viser/", self._host, self.port)
@@ -151,8 +136,8 @@ class StageScene:
             control_layout="floating", control_width="small", show_share_button=False
         )
         self._build_static(server)
-        self._build_moving(server)
-        self._build_gui(server)
+        server.on_client_connect(self._on_connect)
+        server.on_client_disconnect(self._on_disconnect)
         server.scene.on_click()(self._on_click)
 
     def _build_static(self, server: viser.ViserServer) -> None:
@@ -163,7 +148,7 @@ class StageScene:
         )
         rest = drawing.draw(Pose(0.0, 0.0, 0.0), 1.0)
         for i in range(3):
-            base = (*rest.pzt_base_mm[i], Z_LINKS_MM)
+            base = (*rest.pzt_base_mm[i], scene_view.Z_LINKS_MM)
             sc.add_icosphere(f"/stage/pzt_base{i + 1}", 1.0, (70, 70, 70), position=base)
             sc.add_label(f"/labels/pzt{i + 1}", f"PZT{i + 1}", position=base, anchor="top-center")
         # Jog directions at a glance: +x red, +y green, in a corner of the base.
@@ -173,93 +158,55 @@ class StageScene:
         for name, at in (("+x", (-30.0, -40.0, 0.1)), ("+y", (-40.0, -30.0, 0.1))):
             sc.add_label(f"/labels/{name}", name, position=at, anchor="center-center")
 
-    def _build_moving(self, server: viser.ViserServer) -> None:
-        sc, h = server.scene, self.handles
-        seg = np.zeros((9, 2, 3), dtype=np.float32)
-        h["links"] = sc.add_line_segments("/stage/links", seg, (60, 70, 85), thickness=1.1)
-        for i in range(3):
-            h[f"pzt{i}"] = sc.add_box(
-                f"/stage/pzt{i + 1}",
-                color=(40, 60, 160),
-                dimensions=(drawing.PZT_LENGTH_MM, 5.0, 5.0),
+    def add_view(self, target: scene_view.SceneTarget, key: int | str) -> View:
+        """A viewer's moving drawing and controls in ``target`` (a client, or the server)."""
+        view = View(
+            target,
+            workspace_xy_um=self._workspace,
+            stroke_um=self._stroke,
+            click_gamma_urad=self.click_gamma_urad,
+            max_rate_hz=self.rate_hz,
+            prefix="" if isinstance(target, viser.ClientHandle) else f"/view_{key}",
+        )
+        view.handles["gamma_from_setpoint"].on_click(
+            lambda _: view.set_click_gamma(self._loop.snapshot().setpoint.gamma_urad)
+        )
+        with self._render_lock:
+            view.render(self._loop.snapshot())
+        with self._views_lock:
+            self.views[key] = view
+        return view
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        view = self.add_view(client, client.client_id)
+        # The browser keeps its factor across reloads (per origin, in its localStorage).
+        try:
+            saved = client.local_storage.get_item(
+                scene_view.STORAGE_KEY, timeout=_LOCAL_READ_TIMEOUT_S
             )
-            for j, name in enumerate("ABC"):
-                h[f"hinge{i}{j}"] = sc.add_icosphere(
-                    f"/stage/hinge_{name}{i + 1}", radius=1.5, color=(215, 215, 215)
-                )
-        tri = np.column_stack([drawing.platform_corners_mm(), np.zeros(3)]).astype(np.float32)
-        faces = np.array([[0, 1, 2]], dtype=np.uint32)
-        h["platform"] = sc.add_mesh_simple(
-            "/platform", tri, faces, color=(150, 170, 200), opacity=0.4, side="double"
-        )
-        sc.add_icosphere("/platform/centre", radius=0.8, color=(30, 30, 30))
-        h["setpoint"] = sc.add_mesh_simple(
-            "/setpoint", tri, faces, color=(60, 200, 90), opacity=0.25, side="double"
-        )
-        cross = np.array([[[-2, 0, 0], [2, 0, 0]], [[0, -2, 0], [0, 2, 0]]], dtype=np.float32)
-        sc.add_line_segments("/setpoint/centre", cross, (20, 140, 50), thickness=0.4)
-        h["measured"] = sc.add_line_segments(
-            "/measured",
-            _triangle_segments(drawing.platform_corners_mm(), 0.0),
-            (240, 130, 20),
-            thickness=0.5,
-        )
-        h["outline"] = sc.add_line_segments(
-            "/workspace", np.zeros((1, 2, 3), np.float32), OUTLINE_RGB, thickness=0.5
+        except (RuntimeError, TimeoutError) as exc:
+            log.info("viewer %d: no saved exaggeration (%s)", client.client_id, exc)
+            saved = None
+        if saved is not None:
+            with contextlib.suppress(ValueError):
+                view.set_exaggeration(float(saved))
+                view.handles["factor"].value = view.exaggeration
+        view.on_factor_change = lambda k: client.local_storage.set_item(
+            scene_view.STORAGE_KEY, f"{k:g}"
         )
 
-    def _build_gui(self, server: viser.ViserServer) -> None:
-        gui, h = server.gui, self.handles
-        h["factor"] = gui.add_number(
-            "Exaggeration ×",
-            self.exaggeration,
-            min=drawing.EXAGGERATION_MIN,
-            max=drawing.EXAGGERATION_MAX,
-            step=1.0,
-        )
-        h["presets"] = gui.add_button_group("Presets", PRESETS)
-        h["gamma"] = gui.add_number(
-            "Click γ (µrad)",
-            self.click_gamma_urad,
-            step=1.0,
-            hint="γ of the setpoint a click on the base plane sets",
-        )
-        h["gamma_from_setpoint"] = gui.add_button("Click γ ← setpoint γ")
-        h["info"] = gui.add_markdown("")
-
-        h["factor"].on_update(self._on_factor)
-        h["presets"].on_click(self._on_preset)
-        h["gamma"].on_update(self._on_gamma)
-        h["gamma_from_setpoint"].on_click(self._on_gamma_from_setpoint)
-
-    def set_exaggeration(self, k: float) -> None:
-        """The factor asked for, clamped to ×1…×5000; the next frame draws it."""
-        if math.isfinite(k):
-            self.exaggeration = min(max(k, drawing.EXAGGERATION_MIN), drawing.EXAGGERATION_MAX)
-
-    def _on_factor(self, _: object) -> None:
-        self.set_exaggeration(float(self.handles["factor"].value))
-
-    def _on_preset(self, _: object) -> None:
-        self.set_exaggeration(float(str(self.handles["presets"].value).lstrip("×")))
-        self.handles["factor"].value = self.exaggeration
-
-    def _on_gamma(self, _: object) -> None:
-        g = float(self.handles["gamma"].value)
-        if math.isfinite(g):
-            self.click_gamma_urad = g
-
-    def _on_gamma_from_setpoint(self, _: object) -> None:
-        self.click_gamma_urad = float(self._loop.snapshot().setpoint.gamma_urad)
-        self.handles["gamma"].value = round(self.click_gamma_urad, 3)
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._views_lock:
+            self.views.pop(client.client_id, None)
 
     # --- clicks ---------------------------------------------------------------------
 
     def _on_click(self, event: viser.SceneClickEvent) -> None:
         hit = drawing.ray_to_plane_mm(event.ray_origin, event.ray_direction, Z_CLICK_MM)
-        if hit is None:
+        view = self.views.get(event.client.client_id) if event.client is not None else None
+        if hit is None or view is None or event.client is None:
             return
-        outcome = self.click(hit)
+        outcome = self.click(hit, view)
         if outcome.refused is not None:
             event.client.add_notification(
                 "Setpoint refused", outcome.refused, color="red", auto_close_seconds=6.0
@@ -273,107 +220,40 @@ class StageScene:
                 auto_close_seconds=3.0,
             )
 
-    def click(self, point_mm: tuple[float, float]) -> ClickOutcome:
-        """Set the x-y setpoint from a base-plane point (mm), through the drawn factor.
+    def click(self, point_mm: tuple[float, float], view: View) -> ClickOutcome:
+        """Set the x-y setpoint from a base-plane point (mm), through the view's drawn factor.
 
         The pose is dry-run checked first; an unreachable one is refused, naming the
-        limiting actuator, and nothing is sent to the stage.
+        limiting actuator, nothing is sent to the stage, and the refusal is logged as an
+        event, so every page's log and message bar show it.
         """
-        pose = drawing.click_to_pose(point_mm, self.drawn_factor, self.click_gamma_urad)
+        pose = view.click_pose(point_mm)
         why = refusal_text(self._loop.check(pose))
-        if why is not None:
-            log.info("click at %s refused: %s", pose, why)
-            return ClickOutcome(pose, why)
-        try:
-            self._loop.request_move(pose, SOURCE)
-        except StageError as exc:  # the loop's own refusal: halted, faulted, held by a run
-            return ClickOutcome(pose, str(exc) or type(exc).__name__)
-        return ClickOutcome(pose, None)
+        if why is None:
+            try:
+                self._loop.request_move(pose, SOURCE)
+            except StageError as exc:  # the loop's own refusal: halted, faulted, held by a run
+                why = str(exc) or type(exc).__name__
+        if why is None:
+            return ClickOutcome(pose, None)
+        log.info("click at %s refused: %s", pose, why)
+        self._loop.bus.publish("refused", SOURCE, reason=why, **pose._asdict())
+        return ClickOutcome(pose, why)
 
     # --- rendering ------------------------------------------------------------------
 
-    def render(self) -> None:
-        """Draw the current snapshot if anything visible changed (any thread, serialised)."""
+    def render(self, force: bool = False) -> int:
+        """Push a frame to every view that is due (all views with ``force``); how many."""
+        with self._views_lock:
+            views = list(self.views.values())
+        now = time.monotonic()
+        sent = 0
         with self._render_lock:
-            self._render_locked()
-
-    def _render_locked(self) -> None:
-        server = self._server
-        if server is None:
-            return
-        snap = self._loop.snapshot()
-        shown = snap.true or snap.measured or snap.setpoint
-        key = (
-            shown,
-            snap.setpoint,
-            snap.measured,
-            snap.strain_um,
-            self.exaggeration,
-            self.click_gamma_urad,
-        )
-        if key == self._last_key:
-            return
-        self._last_key = key
-        poses = [p for p in (shown, snap.setpoint, snap.measured) if p is not None]
-        k = min(drawing.reachable_factor(p, self.exaggeration) for p in poses)
-        with server.atomic():
-            self._render_stage(drawing.draw(shown, k), snap)
-            self._render_platforms(snap, k)
-            self._render_outline(k)
-        self.drawn_factor = k
-        self.frames += 1
-
-    def _render_stage(self, d: drawing.StageDrawing, snap: StateSnapshot) -> None:
-        h = self.handles
-        seg2 = d.link_segments_mm()
-        seg = np.concatenate([seg2, np.full((9, 2, 1), Z_LINKS_MM)], axis=2)
-        h["links"].points = seg.astype(np.float32)
-        for i in range(3):
-            vec = d.contact_mm[i] - d.pzt_base_mm[i]
-            length = float(np.hypot(*vec))
-            box = h[f"pzt{i}"]
-            box.position = (*(d.pzt_base_mm[i] + 0.5 * vec), Z_LINKS_MM)
-            box.wxyz = _yaw_wxyz(math.atan2(vec[1], vec[0]))
-            box.dimensions = (length, drawing.PZT_WIDTH_MM, drawing.PZT_WIDTH_MM)
-            box.color = drawing.extension_rgb(snap.strain_um[i], self._stroke)
-            for j, pts in enumerate((d.a_mm, d.b_mm, d.c_mm)):
-                hinge = h[f"hinge{i}{j}"]
-                hinge.position = (*pts[i], Z_LINKS_MM)
-                hinge.color = drawing.diverging_rgb(d.hinge_true_urad[i, j], HINGE_SCALE_URAD)
-        h["platform"].position = (*d.centre_mm, Z_PLATFORM_MM)
-        h["platform"].wxyz = _yaw_wxyz(d.gamma_rad)
-
-    def _render_platforms(self, snap: StateSnapshot, k: float) -> None:
-        for name, pose, z in (
-            ("setpoint", snap.setpoint, Z_GHOST_MM),
-            ("measured", snap.measured, Z_GHOST_MM + 0.2),
-        ):
-            handle = self.handles[name]
-            handle.visible = pose is not None
-            if pose is not None:
-                pos, wxyz = drawing.platform_transform(pose, k)
-                handle.position = (*pos, z)
-                handle.wxyz = wxyz
-
-    def _render_outline(self, k: float) -> None:
-        key = (k, self.click_gamma_urad)
-        if key == self._outline_key:
-            return
-        self._outline_key = key
-        segs = drawing.outline_mm(self._workspace(self.click_gamma_urad), k)
-        handle = self.handles["outline"]
-        handle.visible = len(segs) > 0
-        if len(segs):
-            z = np.full((len(segs), 2, 1), Z_CLICK_MM)
-            # Colours are per point: they must follow the polygon's vertex count.
-            handle.colors = np.tile(np.array(OUTLINE_RGB, np.uint8), (len(segs), 2, 1))
-            handle.points = np.concatenate([segs, z], axis=2).astype(np.float32)
-        limited = "" if k >= self.exaggeration else " (limited by the linkage's reach)"
-        self.handles["info"].content = (
-            f"Drawn at **×{k:.0f}**{limited}. Click the base plane to set x-y at "
-            f"γ = {self.click_gamma_urad:.1f} µrad; the yellow outline is what is reachable "
-            "there. Ghost green: setpoint; orange: measured; blue: the stage."
-        )
+            snap = self._loop.snapshot()
+            for view in views:
+                if force or view.due(now):
+                    sent += view.render(snap)
+        return sent
 
 
 def start_scene(loop: ControlLoop, settings: Settings) -> StageScene:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import socket
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -16,6 +17,7 @@ from numpy.testing import assert_allclose
 from server.app import create_app
 from server.loop import ControlLoop
 from server.scene import StageScene, refusal_text
+from server.scene_view import View
 from server.settings import Settings
 from server.testing import free_port
 from sim import drawing
@@ -35,24 +37,30 @@ def scene(client: TestClient) -> StageScene:
     return sc
 
 
+@pytest.fixture
+def view(scene: StageScene) -> View:
+    """A viewer drawn in the server's scope, as a connected browser's view is in its own."""
+    return scene.add_view(scene.server, "test")
+
+
 def test_viser_listens_on_loopback_only(scene: StageScene) -> None:
     with socket.create_connection(("127.0.0.1", scene.port), timeout=2):
         pass
     assert scene._host == "127.0.0.1"
 
 
-def test_click_gamma_starts_mid_range(client: TestClient, scene: StageScene) -> None:
+def test_click_gamma_starts_mid_range(client: TestClient, view: View) -> None:
     lo, hi = client.get("/api/workspace").json()["gamma_range_urad"]
-    assert scene.click_gamma_urad == pytest.approx(0.5 * (lo + hi), abs=0.1)
+    assert view.click_gamma_urad == pytest.approx(0.5 * (lo + hi), abs=0.1)
 
 
 @pytest.mark.parametrize("point_mm", [(0.0, 0.0), (1.5, -0.9), (-2.0, 1.0)])
 def test_reachable_click_sets_the_setpoint(
-    scene: StageScene, loop: ControlLoop, point_mm: tuple[float, float]
+    scene: StageScene, view: View, loop: ControlLoop, point_mm: tuple[float, float]
 ) -> None:
-    outcome = scene.click(point_mm)
+    outcome = scene.click(point_mm, view)
     assert outcome.refused is None
-    expected = drawing.click_to_pose(point_mm, scene.drawn_factor, scene.click_gamma_urad)
+    expected = drawing.click_to_pose(point_mm, view.drawn_factor, view.click_gamma_urad)
     assert outcome.pose == expected
     snap = loop.advance(0.01)
     assert_allclose(snap.setpoint, expected)
@@ -60,69 +68,110 @@ def test_reachable_click_sets_the_setpoint(
 
 
 def test_unreachable_click_is_refused_naming_the_actuator(
-    scene: StageScene, loop: ControlLoop
+    scene: StageScene, view: View, loop: ControlLoop
 ) -> None:
     before = loop.advance(0.01)
-    outcome = scene.click((60.0, 0.0))
+    seq = loop.bus.last_seq
+    outcome = scene.click((60.0, 0.0), view)
     assert outcome.refused is not None
     assert "PZT" in outcome.refused
     after = loop.advance(0.05)
     assert after.setpoint == before.setpoint
     assert after.move_id == before.move_id
+    # Logged, so every page's event log and message bar can show who was refused.
+    (event,) = [e for e in loop.bus.since(seq) if e.kind == "refused"]
+    assert event.source == "viser"
+    assert event.data["reason"] == outcome.refused
 
 
-def test_click_on_a_halted_stage_is_refused(scene: StageScene, loop: ControlLoop) -> None:
+def test_click_on_a_halted_stage_is_refused(
+    scene: StageScene, view: View, loop: ControlLoop
+) -> None:
     loop.halt("test")
     before = loop.advance(0.01)
-    outcome = scene.click((0.0, 0.0))
+    outcome = scene.click((0.0, 0.0), view)
     assert outcome.refused is not None
     assert "halt" in outcome.refused.lower()
     assert loop.advance(0.01).move_id == before.move_id
 
 
-def test_frames_follow_the_stage_at_the_drawn_factor(scene: StageScene, loop: ControlLoop) -> None:
-    scene.set_exaggeration(300.0)
+def test_frames_follow_the_stage_at_the_drawn_factor(
+    scene: StageScene, view: View, loop: ControlLoop
+) -> None:
+    view.set_exaggeration(300.0)
     loop.request_move(Pose(5.0, -3.0, -380.0), "test")
     snap = loop.advance(0.3)
-    scene.render()
-    k = scene.drawn_factor
+    scene.render(force=True)
+    k = view.drawn_factor
     assert k == 300.0
     assert snap.true is not None
     assert_allclose(
-        scene.handles["platform"].position[:2], [k * snap.true.x_um / 1e3, k * snap.true.y_um / 1e3]
+        view.handles["platform"].position[:2], [k * snap.true.x_um / 1e3, k * snap.true.y_um / 1e3]
     )
     ghost, _ = drawing.platform_transform(snap.setpoint, k)
-    assert_allclose(scene.handles["setpoint"].position[:2], ghost, rtol=1e-6)
-    frames = scene.frames
-    scene.render()  # nothing changed: no new frame is pushed
-    assert scene.frames == frames
+    assert_allclose(view.handles["setpoint"].position[:2], ghost, rtol=1e-6)
+    frames = view.frames
+    scene.render(force=True)  # nothing changed: no new frame is pushed
+    assert view.frames == frames
 
 
-def test_exaggeration_is_clamped_and_limited_by_reach(scene: StageScene, loop: ControlLoop) -> None:
-    scene.set_exaggeration(1e9)
-    assert scene.exaggeration == drawing.EXAGGERATION_MAX
-    scene.set_exaggeration(math.nan)
-    assert scene.exaggeration == drawing.EXAGGERATION_MAX
-    scene.set_exaggeration(0.1)
-    assert scene.exaggeration == drawing.EXAGGERATION_MIN
-    scene.set_exaggeration(drawing.EXAGGERATION_MAX)
+def test_each_viewer_has_its_own_factor_pause_and_rate(
+    scene: StageScene, view: View, loop: ControlLoop
+) -> None:
+    other = scene.add_view(scene.server, "other")
+    other.set_exaggeration(30.0)
+    loop.request_move(Pose(2.0, 1.0, -380.0), "test")
+    loop.advance(0.3)
+    scene.render(force=True)
+    assert (view.drawn_factor, other.drawn_factor) == (300.0, 30.0)
+    assert "×30**" in other.handles["info"].content
+    assert "×300**" in view.handles["info"].content
+    # A paused view gets no frames while the stage moves; the other one does.
+    other.paused = True
+    other_frames = other.frames
+    loop.request_move(Pose(3.0, 1.0, -380.0), "test")
+    snap = loop.advance(0.3)
+    ghost, _ = drawing.platform_transform(snap.setpoint, 300.0)
+    deadline = time.monotonic() + 5.0  # the render thread draws the live view meanwhile
+    while not np.allclose(view.handles["setpoint"].position[:2], ghost, rtol=1e-6):
+        scene.render()
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    assert other.frames == other_frames
+    # A view at 2 Hz is not due again a frame period (1/30 s) after its last frame.
+    view.set_rate(2.0)
+    assert view.rate_hz == 2.0
+    assert not view.due(time.monotonic())
+    view.set_rate(1000.0)
+    assert view.rate_hz == scene.rate_hz
+
+
+def test_exaggeration_is_clamped_and_limited_by_reach(
+    scene: StageScene, view: View, loop: ControlLoop
+) -> None:
+    view.set_exaggeration(1e9)
+    assert view.exaggeration == drawing.EXAGGERATION_MAX
+    view.set_exaggeration(math.nan)
+    assert view.exaggeration == drawing.EXAGGERATION_MAX
+    view.set_exaggeration(0.1)
+    assert view.exaggeration == drawing.EXAGGERATION_MIN
+    view.set_exaggeration(drawing.EXAGGERATION_MAX)
     loop.request_move(Pose(10.0, 0.0, -380.0), "test")
     loop.advance(0.3)
-    scene.render()
-    assert 1.0 < scene.drawn_factor < drawing.EXAGGERATION_MAX
-    assert "limited" in scene.handles["info"].content
+    scene.render(force=True)
+    assert 1.0 < view.drawn_factor < drawing.EXAGGERATION_MAX
+    assert "limited" in view.handles["info"].content
     # Clicks map through the factor actually drawn, so they land where they are seen.
-    outcome = scene.click((0.0, 0.0))
+    outcome = scene.click((0.0, 0.0), view)
     assert outcome.pose is not None
 
 
-def test_outline_is_the_workspace_section(client: TestClient, scene: StageScene) -> None:
-    scene.render()
-    g = scene.click_gamma_urad
+def test_outline_is_the_workspace_section(client: TestClient, view: View) -> None:
+    g = view.click_gamma_urad
     poly = np.array(client.get(f"/api/workspace?gamma_urad={g}").json()["polygon_xy_um"])
-    pts = scene.handles["outline"].points
+    pts = view.handles["outline"].points
     assert pts.shape == (len(poly), 2, 3)
-    assert_allclose(pts[:, 0, :2], poly * scene.drawn_factor / 1e3, rtol=1e-5, atol=1e-6)
+    assert_allclose(pts[:, 0, :2], poly * view.drawn_factor / 1e3, rtol=1e-5, atol=1e-6)
 
 
 def test_refusal_text_reads_the_loop_check(loop: ControlLoop) -> None:
