@@ -245,14 +245,20 @@ class StageScene:
     def render(self, force: bool = False) -> int:
         """Push a frame to every view that is due (all views with ``force``); how many."""
         with self._views_lock:
-            views = list(self.views.values())
+            views = list(self.views.items())
         now = time.monotonic()
         sent = 0
         with self._render_lock:
             snap = self._loop.snapshot()
-            for view in views:
-                if force or view.due(now):
+            for key, view in views:
+                if not (force or view.due(now)):
+                    continue
+                try:
                     sent += view.render(snap)
+                except RuntimeError as exc:  # its browser left between the copy and the frame
+                    log.debug("viewer %s dropped: %s", key, exc)
+                    with self._views_lock:
+                        self.views.pop(key, None)
         return sent
 
 

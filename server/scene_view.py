@@ -30,7 +30,10 @@ Z_GHOST_MM = 3.4
 HINGE_SCALE_URAD = 1500.0  # hinge rotation drawn at full colour (about the largest in use)
 OUTLINE_RGB = (235, 175, 0)
 PRESETS = ("×1", "×30", "×300", "×1000", "×5000")
-RATES_HZ = ("30", "10", "2")  # the update-rate choices of the view's panel
+# The update-rate choices of the view's panel, the default first. viser draws a frame per
+# update, and the probes' noise changes every update, so this rate is the view's cost:
+# on software WebGL 30 Hz could freeze a page for seconds (docs/console.md has figures).
+RATES_HZ = ("10", "30", "2")
 STORAGE_KEY = "microstage.exaggeration"  # the browser remembers its factor across reloads
 
 
@@ -73,8 +76,8 @@ class View:
         self.exaggeration = drawing.EXAGGERATION_DEFAULT
         self.click_gamma_urad = float(click_gamma_urad)
         self.paused = False
-        self.rate_hz = max_rate_hz
         self.max_rate_hz = max_rate_hz
+        self.rate_hz = min(float(RATES_HZ[0]), max_rate_hz)
         self.drawn_factor = drawing.EXAGGERATION_DEFAULT  # what the last frame used
         self.frames = 0
         self.handles: dict[str, Any] = {}  # viser handles by name, for tests and extensions

@@ -15,6 +15,7 @@ from pydantic import BaseModel, Field
 
 from server.api.deps import LoopDep
 from server.api.schemas import MAX_UM, MAX_URAD, PoseOut
+from sim import paper
 from sim.linear import LinearKinematics
 from sim.types import Pose
 from sim.workspace import StrokeRange
@@ -38,6 +39,10 @@ class ReachOut(BaseModel):
     x_um: AxisRangeOut | None = Field(description="None when the pose is unreachable")
     y_um: AxisRangeOut | None
     gamma_urad: AxisRangeOut | None
+    stroke_um: list[float] = Field(description="(min, max) extension of every PZT")
+    voltage_range_v: list[float] = Field(
+        description="(min, max) amplifier output: the paper's amplifiers (section 4)"
+    )
 
 
 def axis_range(
@@ -95,4 +100,7 @@ async def reach(
         x_um=ranges[0] if ok else None,
         y_um=ranges[1] if ok else None,
         gamma_urad=ranges[2] if ok else None,
+        stroke_um=[stroke.min_um, stroke.max_um],
+        # StageInfo carries no voltage range yet; every backend drives these amplifiers.
+        voltage_range_v=list(paper.AMPLIFIER_VOLTAGE_RANGE_V),
     )

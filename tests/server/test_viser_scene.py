@@ -129,6 +129,7 @@ def test_each_viewer_has_its_own_factor_pause_and_rate(
     # A paused view gets no frames while the stage moves; the other one does.
     other.paused = True
     other_frames = other.frames
+    view.set_rate(scene.rate_hz)
     loop.request_move(Pose(3.0, 1.0, -380.0), "test")
     snap = loop.advance(0.3)
     ghost, _ = drawing.platform_transform(snap.setpoint, 300.0)

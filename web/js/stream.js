@@ -1,0 +1,85 @@
+// The /ws state stream: reconnects on its own, and says when its data went stale.
+// The server sends state at 30 Hz, so 0.8 s without a message means it is gone (or the
+// network is): then every listener is told, well inside the 1 s the operator is promised.
+
+const STALE_MS = 800;
+const WATCH_MS = 100;
+const FROZEN_MS = 300; // a 100 ms timer this late means the page itself was not running
+const RETRY_MS = [250, 500, 1000, 2000];
+
+export class Stream {
+  constructor() {
+    this.listeners = { state: [], event: [], live: [], stale: [] };
+    this.live = false;
+    this.lastMs = 0;
+    this.attempt = 0;
+    this.everLive = false;
+    this.ws = null;
+  }
+
+  on(kind, fn) { this.listeners[kind].push(fn); }
+
+  emit(kind, arg) {
+    for (const fn of this.listeners[kind]) {
+      try { fn(arg); } catch (err) { console.error(err); } // one panel's bug is not the page's
+    }
+  }
+
+  start() {
+    this.open();
+    setInterval(() => this.watch(), WATCH_MS);
+  }
+
+  open() {
+    const proto = location.protocol === "https:" ? "wss" : "ws";
+    const ws = new WebSocket(`${proto}://${location.host}/ws`);
+    this.ws = ws;
+    ws.onmessage = (msg) => {
+      if (ws !== this.ws) return;
+      this.lastMs = performance.now();
+      const m = JSON.parse(msg.data);
+      if (!this.live) {
+        this.live = true;
+        this.attempt = 0;
+        this.emit("live", { reconnect: this.everLive });
+        this.everLive = true;
+      }
+      if (m.type === "state") this.emit("state", m.data);
+      else if (m.type === "event") this.emit("event", m.data);
+    };
+    ws.onclose = () => {
+      if (ws !== this.ws) return;
+      this.goStale("the connection to the console closed");
+      this.reconnect();
+    };
+  }
+
+  // Drop the current socket (a silent one may take long to report its close) and try again.
+  reconnect() {
+    const old = this.ws;
+    this.ws = null;
+    if (old) { old.onclose = null; old.close(); }
+    const wait = RETRY_MS[Math.min(this.attempt++, RETRY_MS.length - 1)];
+    setTimeout(() => this.open(), wait);
+  }
+
+  // A page whose main thread was frozen (a software-rendered 3D frame can hold it for
+  // seconds on a loaded PC) may have messages queued behind this late timer: the frozen
+  // time is not the server's silence, so judge on the next tick, after those messages.
+  watch() {
+    const now = performance.now();
+    const gap = now - (this.lastTick || now);
+    this.lastTick = now;
+    if (gap > FROZEN_MS) return;
+    if (this.live && now - this.lastMs > STALE_MS) {
+      this.goStale("no data from the console for 0.8 s");
+      this.reconnect();
+    }
+  }
+
+  goStale(why) {
+    if (!this.live) return;
+    this.live = false;
+    this.emit("stale", { why, sinceMs: this.lastMs });
+  }
+}
