@@ -242,8 +242,19 @@ class StageScene:
 
     # --- rendering ------------------------------------------------------------------
 
+    def _drop_departed(self) -> None:
+        """Forget the views of browsers that left (their disconnect callback may lag)."""
+        server = self._server
+        if server is None:
+            return
+        connected = server.get_clients()
+        with self._views_lock:
+            for key in [k for k in self.views if isinstance(k, int) and k not in connected]:
+                del self.views[key]
+
     def render(self, force: bool = False) -> int:
         """Push a frame to every view that is due (all views with ``force``); how many."""
+        self._drop_departed()
         with self._views_lock:
             views = list(self.views.items())
         now = time.monotonic()
@@ -255,7 +266,9 @@ class StageScene:
                     continue
                 try:
                     sent += view.render(snap)
-                except RuntimeError as exc:  # its browser left between the copy and the frame
+                # Its browser left between the copy and the frame (viser raises, or warns,
+                # which the tests' warnings-as-errors turn into an exception).
+                except (RuntimeError, UserWarning) as exc:
                     log.debug("viewer %s dropped: %s", key, exc)
                     with self._views_lock:
                         self.views.pop(key, None)

@@ -37,7 +37,7 @@ function markers(info, t0) {
       ctx.setLineDash([4, 3]);
       ctx.beginPath(); ctx.moveTo(x, u.bbox.top); ctx.lineTo(x, u.bbox.top + u.bbox.height); ctx.stroke();
       ctx.fillStyle = "#c62828";
-      ctx.fillText(`settled ${(info.settle_s * 1e3).toFixed(1)} ms`, x + 4, u.bbox.top + 12 * devicePixelRatio);
+      ctx.fillText(`settled ${(info.settle_s * 1e3).toFixed(1)} ms`, x + 4, u.bbox.top + 0.5 * u.bbox.height);
     }
     if (info.peak !== null && info.overshoot_pct > 0) {
       const y = u.valToPos(info.peak, "y", true);
@@ -45,7 +45,9 @@ function markers(info, t0) {
       ctx.setLineDash([1, 2]);
       ctx.beginPath(); ctx.moveTo(u.bbox.left, y); ctx.lineTo(u.bbox.left + u.bbox.width, y); ctx.stroke();
       ctx.fillStyle = "#333";
-      ctx.fillText(`overshoot ${info.overshoot_pct.toFixed(1)} %`, u.bbox.left + 4, y - 3);
+      const below = info.step < 0; // keep the label inside the frame, clear of the trace
+      ctx.fillText(`overshoot ${info.overshoot_pct.toFixed(1)} %`, u.bbox.left + 0.45 * u.bbox.width,
+        below ? y + 13 * devicePixelRatio : y - 4);
     }
     ctx.restore();
   };

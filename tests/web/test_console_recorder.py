@@ -1,0 +1,135 @@
+"""The "last move" plot and the recorder view, against the recorder API's shapes.
+
+The recorder lives in the stage process (issue 12 part 1). Until a server has it, the
+panel says "recorder not available"; the plot is tested on a synthetic trace served in
+the recorder's shape, and on the real one when the server offers it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+from browser_console import Console
+from playwright.sync_api import expect
+
+pytestmark = pytest.mark.browser
+
+TRACE_PATH = "/api/moves/{move_id}/trace"
+ZETA = 0.6  # a second-order step: overshoot exp(-pi zeta / sqrt(1 - zeta^2)) = 9.48 %
+OMEGA_RAD_S = 2 * math.pi * 40.0
+RATE_HZ = 1000.0
+
+
+def _step(t_s: np.ndarray, size: float) -> np.ndarray:
+    wd = OMEGA_RAD_S * math.sqrt(1 - ZETA**2)
+    decay = np.exp(-ZETA * OMEGA_RAD_S * t_s)
+    return size * (
+        1 - decay * (np.cos(wd * t_s) + ZETA / math.sqrt(1 - ZETA**2) * np.sin(wd * t_s))
+    )
+
+
+def _trace(move_id: int) -> dict[str, Any]:
+    t = np.arange(0.0, 0.25, 1 / RATE_HZ)
+    cols: dict[str, list[float]] = {"t_s": list(100.0 + t)}
+    for key, size in (("x_um", 2.0), ("y_um", -1.0), ("gamma_urad", 20.0)):
+        y = _step(t, size)
+        cols[f"setpoint_{key}"] = [size] * len(t)
+        cols[f"reference_{key}"] = list(size * (1 - np.exp(-t / 0.01)))
+        cols[f"measured_{key}"] = list(y)
+        cols[f"true_{key}"] = list(y)
+    return {"move_id": move_id, "rate_hz": RATE_HZ, "columns": cols}
+
+
+def _expected(size: float, band: float) -> tuple[float, float]:
+    """Settle time (s) and overshoot (%) of the synthetic step, by their definitions."""
+    t = np.arange(0.0, 0.25, 1 / RATE_HZ)
+    y = _step(t, size)
+    final = y[-1]
+    outside = np.nonzero(np.abs(y - final) > band)[0]
+    settle = t[outside[-1] + 1]
+    over = 100 * (np.max(y * np.sign(size)) - final * np.sign(size)) / abs(final - y[0])
+    return float(settle), float(over)
+
+
+def _recorder_routes(page: Any) -> None:
+    """Serve the recorder's shapes: its routes in the OpenAPI document, and a trace."""
+
+    def openapi(route: Any) -> None:
+        doc = route.fetch().json()
+        doc["paths"][TRACE_PATH] = {"get": {}}
+        route.fulfill(json=doc)
+
+    def trace(route: Any) -> None:
+        move_id = int(route.request.url.split("/")[-2])
+        route.fulfill(body=json.dumps(_trace(move_id)), content_type="application/json")
+
+    page.route("**/openapi.json", openapi)
+    page.route("**/api/moves/*/trace", trace)
+
+
+def test_without_the_recorder_the_panel_says_so(console: Console) -> None:
+    if TRACE_PATH in console.api("GET", "/openapi.json").json()["paths"]:
+        pytest.skip("this server has the recorder")
+    expect(console.page.get_by_label("Last move note")).to_have_text(
+        "recorder not available on this server"
+    )
+    console.page.get_by_role("button", name="Show recorder").click()
+    expect(console.page.locator("#rec-status")).to_have_text(
+        "recorder not available on this server"
+    )
+    assert console.errors == []  # probed through /openapi.json: no 404 in the console
+
+
+def test_last_move_plot_marks_settle_time_and_overshoot(browser: Any, live: str) -> None:
+    from browser_console import open_console
+
+    c = open_console(browser, live, _recorder_routes)
+    try:
+        r = c.api("POST", "/api/move", x_um=1.0, y_um=0.0, gamma_urad=-380.0, wait=True)
+        move_id = r.json()["move_id"]
+        page = c.page
+        expect(page.locator("#move-info")).to_contain_text(f"move {move_id}, 250 samples at 1000")
+        plots = page.get_by_label("Last move plot").locator(".plot")
+        expect(plots).to_have_count(3)
+        for i, (size, tol) in enumerate(((2.0, 0.08), (-1.0, 0.04), (20.0, 0.45))):
+            settle, over = _expected(size, max(tol, 0.02 * abs(size)))
+            div = plots.nth(i)
+            assert float(div.get_attribute("data-settle-s") or "nan") == pytest.approx(settle)
+            assert float(div.get_attribute("data-overshoot-pct") or "nan") == pytest.approx(
+                over, rel=1e-6
+            )
+        assert over == pytest.approx(
+            100 * math.exp(-math.pi * ZETA / math.sqrt(1 - ZETA**2)), abs=0.2
+        )
+        expect(page.get_by_label("Last move note")).to_contain_text("x: settle")
+        legend = page.get_by_label("Last move x").locator(".u-legend")
+        for kind in ("setpoint", "reference", "measured", "true"):
+            expect(legend).to_contain_text(kind)
+        page.locator("#h-move").scroll_into_view_if_needed()
+        c.screenshot("last-move")
+    finally:
+        c.page.context.close()
+
+
+def test_last_move_plot_from_the_live_recorder(console: Console) -> None:
+    """Needs the stage process's recorder (issue 12 part 1): skips on a server without it."""
+    if TRACE_PATH not in console.api("GET", "/openapi.json").json()["paths"]:
+        pytest.skip("this server has no recorder yet (GET /api/moves/{move_id}/trace)")
+    r = console.api("POST", "/api/move", x_um=2.0, y_um=0.0, gamma_urad=-380.0, wait=True)
+    move_id = r.json()["move_id"]
+    page = console.page
+    expect(page.locator("#move-info")).to_contain_text(f"move {move_id},", timeout=20_000)
+    x = page.get_by_label("Last move x")
+    assert float(x.get_attribute("data-settle-s") or "nan") > 0
+    page.get_by_role("button", name="Show recorder").click()
+    expect(page.get_by_role("link", name="Download CSV")).to_be_visible()
+    href = page.get_by_role("link", name="Download CSV").get_attribute("href")
+    assert href is not None
+    csv = console.api("GET", href)
+    assert csv.status_code == 200
+    assert csv.text.splitlines()[0].startswith("t_s")
+    console.screenshot("recorder")

@@ -1,0 +1,182 @@
+"""The page under a server restart, the 3D view's controls, and the page's responsiveness
+with the software-rendered 3D view: the page must never show stale state as live."""
+
+from __future__ import annotations
+
+import json
+import statistics
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from browser_console import SCREENSHOTS, VIEWPORT, Console, open_console, require_chromium
+from playwright.sync_api import expect
+
+from server.app import create_app
+from server.settings import Settings
+from server.testing import free_port, serve_in_thread
+
+pytestmark = pytest.mark.browser
+
+
+def _serve(data: Path, port: int) -> Any:
+    return serve_in_thread(create_app(Settings(data_dir=data, viser_port=free_port())), port=port)
+
+
+@pytest.fixture
+def restartable(tmp_path: Path) -> tuple[Path, int]:
+    require_chromium()
+    return tmp_path, free_port()
+
+
+@pytest.mark.timeout(300)
+def test_server_restart_under_an_open_page(browser: Any, restartable: tuple[Path, int]) -> None:
+    data, port = restartable
+    url = f"http://127.0.0.1:{port}"
+    first = _serve(data, port)
+    first.__enter__()
+    c = open_console(browser, url)
+    page = c.page
+    try:
+        frame = page.frame_locator("#view3d")
+        expect(frame.get_by_text("Connected", exact=True)).to_be_visible(timeout=30_000)
+        expect(page.get_by_role("status", name="On target")).to_have_text("on target")
+        loads = page.evaluate("() => window.consoleUi.view.loads")
+        t_before = page.evaluate("() => window.consoleUi.chart.t.at(-1)")
+        first.__exit__(None, None, None)  # the server stops under the open page
+        t0 = time.monotonic()
+        for name in ("On target", "Stage state"):
+            expect(page.get_by_role("status", name=name)).to_have_text("unknown", timeout=5000)
+        grey_s = time.monotonic() - t0
+        expect(page.get_by_role("status", name="Connection")).to_have_text("disconnected")
+        expect(page.locator("#readouts")).to_have_class("readouts stale")
+        expect(page.get_by_role("status", name="Readouts freshness")).to_contain_text("stale")
+        c.screenshot("restart-stale")
+        with _serve(data, port):  # the same port, a new process state
+            expect(page.get_by_role("status", name="Connection")).to_have_text("connected")
+            expect(page.get_by_role("status", name="Stage state")).to_have_text("ready")
+            expect(page.locator("#readouts")).to_have_class("readouts")
+            # The 3D view was reloaded by the page, and is live again.
+            assert page.evaluate("() => window.consoleUi.view.loads") == loads + 1
+            expect(frame.get_by_text("Connected", exact=True)).to_be_visible(timeout=30_000)
+            # The chart holds the new server's clock only: nothing from before the restart.
+            t_after = page.evaluate("() => window.consoleUi.chart.t[0]")
+            assert t_after < t_before
+            expect(page.get_by_label("Event log", exact=True).locator("li").first).to_contain_text(
+                "server started"
+            )
+            r = httpx.post(f"{url}/api/move", json={"x_um": 1, "y_um": 0, "gamma_urad": -380})
+            assert r.status_code == 200
+            expect(page.locator("#sp-x")).to_have_text("1.000")
+            c.screenshot("restart-back")
+        print(f"badges grey {grey_s:.2f} s after the server stopped (Playwright polls too)")
+        assert grey_s < 3.0  # the page's own bound is 0.8 s of silence; 3 s allows a loaded CI
+    finally:
+        page.context.close()
+
+
+@pytest.mark.timeout(300)  # two pages on software WebGL, on a shared 2-core machine
+def test_3d_view_hides_and_each_viewer_keeps_its_factor(console: Console) -> None:
+    page = console.page
+    frame = page.frame_locator("#view3d")
+    expect(frame.get_by_text("Connected", exact=True)).to_be_visible(timeout=30_000)
+    other = page.context.new_page()
+    other.set_viewport_size(VIEWPORT)
+    other.goto(console.url + "/")
+    other_frame = other.frame_locator("#view3d")
+    expect(other_frame.get_by_text("Connected", exact=True)).to_be_visible(timeout=30_000)
+    frame.get_by_role("button", name="×30", exact=True).click()
+    expect(frame.get_by_text("Drawn at ×30.", exact=False)).to_be_visible()
+    expect(other_frame.get_by_text("Drawn at ×300.", exact=False)).to_be_visible()
+    other.close()
+    page.get_by_role("button", name="Hide 3D view").click()
+    assert page.locator("#view3d").get_attribute("src") == "about:blank"
+    expect(page.locator("#view-note")).to_contain_text("hidden")
+    page.reload()  # remembered in this browser
+    expect(page.get_by_role("button", name="Show 3D view")).to_be_visible()
+    assert page.locator("#view3d").get_attribute("src") == "about:blank"
+    page.get_by_role("button", name="Show 3D view").click()
+    expect(frame.get_by_text("Connected", exact=True)).to_be_visible(timeout=30_000)
+    # The factor is this browser's, kept across the reload.
+    expect(frame.get_by_text("Drawn at ×30.", exact=False)).to_be_visible()
+
+
+def test_view_is_unloaded_while_the_tab_is_hidden(console: Console) -> None:
+    page = console.page
+    expect(page.frame_locator("#view3d").get_by_text("Connected", exact=True)).to_be_visible(
+        timeout=30_000
+    )
+    hide = """h => { Object.defineProperty(document, 'hidden', {value: h, configurable: true});
+                     document.dispatchEvent(new Event('visibilitychange')); }"""
+    page.evaluate(hide, True)
+    expect(page.locator("#view3d")).to_have_attribute("src", "about:blank", timeout=30_000)
+    expect(page.locator("#view-note")).to_contain_text("tab was hidden")
+    page.evaluate(hide, False)
+    expect(page.locator("#view3d")).to_have_attribute("src", "/viser/")
+
+
+LAG_JS = """ms => new Promise(done => {
+  const gaps = []; let last = performance.now();
+  const id = setInterval(() => {
+    const now = performance.now(); gaps.push(now - last); last = now;
+  }, 50);
+  setTimeout(() => { clearInterval(id); done(gaps); }, ms);
+})"""
+
+
+def _move_latency_s(c: Console, n: int) -> list[float]:
+    """Wall time from a scripted move's answer to its setpoint shown in the page."""
+    out = []
+    for i in range(n):
+        x = 0.5 + 0.25 * (i % 2)
+        r = c.api("POST", "/api/move", x_um=x, y_um=0.0, gamma_urad=-380.0)
+        t0 = time.monotonic()
+        assert r.status_code == 200
+        expect(c.page.locator("#sp-x")).to_have_text(f"{x:.3f}", timeout=60_000)
+        out.append(time.monotonic() - t0)
+    return out
+
+
+def _figures(c: Console) -> dict[str, float]:
+    gaps = sorted(c.page.evaluate(LAG_JS, 5000))
+    lat = sorted(_move_latency_s(c, 8))
+    return {
+        "timer_gap_p50_ms": statistics.median(gaps),
+        "timer_gap_p95_ms": gaps[int(0.95 * (len(gaps) - 1))],
+        "timer_gap_max_ms": gaps[-1],
+        "move_to_page_p50_s": statistics.median(lat),
+        "move_to_page_max_s": lat[-1],
+    }
+
+
+@pytest.mark.timeout(400)
+def test_page_responsiveness_with_the_software_rendered_view(browser: Any, tmp_path: Path) -> None:
+    """Measured, not assumed: a 50 ms timer's gaps and a scripted move's way to the page,
+    with the 3D view (SwiftShader WebGL) at 30 Hz, at its default 10 Hz, and hidden."""
+    require_chromium()
+    app = create_app(Settings(data_dir=tmp_path, viser_port=free_port()))
+    with serve_in_thread(app) as url:
+        c = open_console(browser, url)
+        try:
+            frame = c.page.frame_locator("#view3d")
+            expect(frame.get_by_text("Connected", exact=True)).to_be_visible(timeout=30_000)
+            time.sleep(2.0)  # past the first frames' shader compilation
+            results = {}
+            for rate_hz in (30.0, 10.0):
+                for view in app.state.scene.views.values():
+                    view.set_rate(rate_hz)
+                results[f"view_{rate_hz:g}hz"] = _figures(c)
+            c.page.get_by_role("button", name="Hide 3D view").click()
+            time.sleep(1.0)
+            results["view_hidden"] = _figures(c)
+        finally:
+            c.page.context.close()
+    SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+    (SCREENSHOTS.parent / "responsiveness.json").write_text(json.dumps(results, indent=2))
+    print(json.dumps(results, indent=2))
+    # The page must keep up at all: every scripted move reached it within a minute.
+    for r in results.values():
+        assert r["move_to_page_max_s"] < 60
