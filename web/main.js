@@ -43,7 +43,7 @@ function start() {
   jog.wireSaved();
   runs.wire();
   view.wire();
-  onRefusal((text) => log.local(text));
+  onRefusal((err) => log.local(err));
   $("rec-form").addEventListener("submit", (e) => { e.preventDefault(); recorder.showRecorder(status.snap); });
 
   stream.on("state", (s) => { status.onState(s); chart.record(s); recorder.onState(s); });

@@ -66,7 +66,7 @@ export function onRefusal(fn) { refusalListeners.push(fn); }
 export function showError(err) {
   const text = errorText(err);
   showMessage(text, "error");
-  if (err instanceof ApiError) for (const fn of refusalListeners) fn(text);
+  if (err instanceof ApiError) for (const fn of refusalListeners) fn(err);
 }
 
 export async function command(method, path, body) {

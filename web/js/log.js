@@ -2,7 +2,7 @@
 // every reconnect, then the live events from /ws. Both carry wall time, kind and source,
 // which together identify an event across the two (their sequence numbers differ).
 
-import { $, api, fmt, DIGITS } from "./api.js";
+import { $, api, errorText, fmt, DIGITS } from "./api.js";
 
 const MAX_ROWS = 300;
 const HIDDEN = new Set(["run_progress"]);
@@ -20,6 +20,7 @@ const DESCRIBE = {
   reset: () => "reset: the setpoint is the current position",
   fault: (d) => `fault: ${d.message}`,
   refused: (d) => `refused: ${d.reason}`,
+  rejected: (d) => `rejected: ${d.reason}`,
   run_started: (d) => `run ${d.run_id} started (${d.params ? `${d.params.n} points, seed ${d.params.seed}, loop ${d.params.loop}` : ""})`,
   run_cancel: (d) => `run ${d.run_id} cancel asked`,
   run_finished: (d) => `run ${d.run_id} ${d.status}${d.message ? `: ${d.message}` : ""}`,
@@ -27,7 +28,7 @@ const DESCRIBE = {
   server_stop: () => "server stopped",
 };
 
-const SEVERITY = { halt: "bad", fault: "bad", refused: "warn", run_finished: "info", server_stop: "warn" };
+const SEVERITY = { halt: "bad", fault: "bad", refused: "warn", rejected: "warn", run_finished: "info", server_stop: "warn" };
 
 // "rest:console@127.0.0.1" -> who "console", from "127.0.0.1 (REST)"
 function who(source) {
@@ -69,9 +70,11 @@ export class EventLog {
     while (list.childElementCount > MAX_ROWS) list.lastChild.remove();
   }
 
-  // A refusal this page got from the REST API (a script's refusals stay with the script).
-  local(text) {
-    this.add({ wall_s: Date.now() / 1000, kind: "refused", source: "this page", data: { reason: text } });
+  // A refusal (409) or rejection this page got from the REST API; a script's stay with it.
+  local(err) {
+    const kind = err.status === 409 ? "refused" : "rejected";
+    const reason = err.status === 409 ? err.message : errorText(err);
+    this.add({ wall_s: Date.now() / 1000, kind, source: "this page", data: { reason } });
   }
 
   async loadHistory() {
