@@ -31,6 +31,8 @@ function markers(info, t0) {
     ctx.save();
     ctx.lineWidth = 1;
     ctx.font = `${11 * devicePixelRatio}px sans-serif`;
+    ctx.textAlign = "left"; // uPlot leaves its axes' alignment set
+    ctx.textBaseline = "alphabetic";
     if (info.settle_s !== null) {
       const x = u.valToPos(t0 + info.settle_s, "x", true);
       ctx.strokeStyle = "#c62828";
