@@ -469,6 +469,10 @@ class ControlLoop:
         self._announce_control(took, None, source, forced=False)
         self.bus.publish("reset", source)
 
+    def note_refusal(self, source: str, reason: str, pose: Pose) -> None:
+        """Log a refusal decided outside the gate (a 3D click's dry run), for every page."""
+        self.bus.publish("refused", source, reason=reason, **pose._asdict())
+
     # --- controller parameters (GET/PUT /api/controller) -------------------------------
 
     def controller_parameters(self) -> dict[str, Any]:

@@ -231,6 +231,9 @@ class StageLink:
                     self._halt_sock = None
         log.error("halt from %s could not reach the stage process (%s)", source, self._down)
 
+    def note_refusal(self, source: str, reason: str, pose: Pose) -> None:
+        self.call("note_refusal", source=source, reason=reason, pose=list(pose))
+
     @property
     def control_holder(self) -> str | None:
         holder = self.call("control_holder")

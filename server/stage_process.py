@@ -59,6 +59,9 @@ class StageServer:
             "run_active": lambda a: runs.active_id,
             "controller_get": lambda a: loop.controller_parameters(),
             "control_holder": lambda a: loop.control_holder,
+            "note_refusal": lambda a: loop.note_refusal(
+                str(a["source"]), str(a["reason"]), Pose(*a["pose"])
+            ),
             "claim_control": lambda a: loop.claim_control(a["source"], bool(a["force"])),
             "release_control": lambda a: loop.release_control(a["source"]),
             "recorder_window": lambda a: _blob(
