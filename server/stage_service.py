@@ -71,7 +71,7 @@ class StageService:
         self.loop.start()
         self.bus.publish(
             "server_start", "stage", stage=self.settings.stage, pid=self.pid,
-            halted=self.settings.start_halted, rate_hz=self.loop.rate_hz,
+            halted=self.settings.start_halted, loop_hz=self.loop.rate_hz,
         )  # fmt: skip
 
     def stop(self) -> None:
