@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import socket
 import struct
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -115,8 +115,16 @@ def connect(path: Path, timeout_s: float | None = None) -> socket.socket:
 # --- what crosses: snapshots, events, errors ----------------------------------------------
 
 
+_SNAPSHOT_FIELDS = tuple(f.name for f in fields(StateSnapshot))
+_STATS_FIELDS = tuple(f.name for f in fields(LoopStats))
+
+
 def snapshot_to_wire(s: StateSnapshot) -> dict[str, Any]:
-    return asdict(s)
+    """A flat dict (named tuples go out as JSON arrays): ``asdict`` copies deeply and costs
+    ~0.4 ms a snapshot, held inside the stage process 100 times a second."""
+    out = {name: getattr(s, name) for name in _SNAPSHOT_FIELDS}
+    out["stats"] = {name: getattr(s.stats, name) for name in _STATS_FIELDS}
+    return out
 
 
 def _triple(v: Any) -> tuple[float, float, float] | None:

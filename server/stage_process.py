@@ -212,6 +212,23 @@ def _plain(value: Any) -> Any:
     return value
 
 
+_SERVE_PRIORITY = 5  # real-time, below the loop thread's (server.loop: 10)
+
+
+def _serve_threads_first() -> None:
+    """Make this process's threads real-time (SCHED_FIFO, low priority) before they start.
+
+    Threads inherit the policy of the thread that starts them. The loop thread waits for
+    the interpreter lock of whichever IPC thread holds it; an IPC thread that ordinary
+    processes (the web process, a build) can preempt while holding the lock would make the
+    loop wait for them too (priority inversion). They all block on sockets, never spin.
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(_SERVE_PRIORITY))
+    except (AttributeError, OSError) as exc:
+        log.info("stage process threads keep normal priority (%s)", exc)
+
+
 def main() -> int:
     logging.basicConfig(
         level=logging.INFO,
@@ -227,6 +244,8 @@ def main() -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: done.set())
     parent = os.getppid()
+    if settings.realtime and settings.clock == "wall":
+        _serve_threads_first()
     server.start()
     service.start()
     log.info("stage process up: %s stage at %.0f Hz", settings.stage, service.loop.rate_hz)

@@ -25,7 +25,7 @@ log = logging.getLogger(__name__)
 
 # The loop thread must get the GIL back within a fraction of its 1 ms period; Python's
 # default switch interval (5 ms) would let another thread of this process hold it far longer.
-_SWITCH_INTERVAL_S = 0.0005
+_SWITCH_INTERVAL_S = 0.0002
 
 
 def build_loop(settings: Settings, bus: EventBus) -> ControlLoop:

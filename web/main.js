@@ -7,7 +7,7 @@ import { Status } from "./js/status.js";
 import { ErrorChart } from "./js/chart.js";
 import { Jog } from "./js/jog.js";
 import { Recorder } from "./js/recorder.js";
-import { EventLog } from "./js/log.js";
+import { EventLog, describeSource } from "./js/log.js";
 import { Runs } from "./js/runs.js";
 import { View3D } from "./js/view3d.js";
 
@@ -51,7 +51,7 @@ function start() {
     log.add(ev);
     runs.onEvent(ev);
     if (ev.kind === "fault") showMessage(`Fault: ${ev.data.message || JSON.stringify(ev.data)}`);
-    if (ev.kind === "refused") showMessage(`Refused (${ev.source === "viser" ? "3D view click" : ev.source}): ${ev.data.reason}`);
+    if (ev.kind === "refused") showMessage(`Refused (${describeSource(ev.source)}): ${ev.data.reason}`);
     // storage faults and a forced hand-over of control are shown to every page
     if (ev.kind === "storage_fault") showMessage(`Storage failing, nothing is being recorded: ${ev.data.message}`);
     if (ev.kind === "control" && ev.data.forced) showMessage(`${ev.data.holder} took control from ${ev.data.previous}`, "info");

@@ -112,8 +112,9 @@ def test_a_click_acts_for_its_operator_only(live: tuple[str, object]) -> None:
     scene = app.state.scene
     r = httpx.post(f"{url}/api/control/claim", json={"force": True}, headers={"X-Operator": "bob"})
     assert r.json()["holder"] == "bob"
-    refused = scene.click((0.5, 0.5), "alice#viser")
+    view = scene.add_view(scene.server, "test")
+    refused = scene.click((0.5, 0.5), view, "alice#viser")
     assert refused.refused is not None
     assert "bob is in control" in refused.refused
-    assert scene.click((0.5, 0.5), "bob#viser").refused is None
+    assert scene.click((0.5, 0.5), view, "bob#viser").refused is None
     httpx.post(f"{url}/api/control/release", headers={"X-Operator": "bob"})

@@ -22,7 +22,7 @@ pytestmark = pytest.mark.browser
 
 
 def _serve(data: Path, port: int) -> Any:
-    return serve_in_thread(create_app(Settings(data_dir=data, viser_port=free_port())), port=port)
+    return serve_in_thread(create_app(Settings(data_dir=data)), port=port)
 
 
 @pytest.fixture
@@ -156,7 +156,7 @@ def test_page_responsiveness_with_the_software_rendered_view(browser: Any, tmp_p
     """Measured, not assumed: a 50 ms timer's gaps and a scripted move's way to the page,
     with the 3D view (SwiftShader WebGL) at 30 Hz, at its default 10 Hz, and hidden."""
     require_chromium()
-    app = create_app(Settings(data_dir=tmp_path, viser_port=free_port()))
+    app = create_app(Settings(data_dir=tmp_path))
     with serve_in_thread(app) as url:
         c = open_console(browser, url)
         try:

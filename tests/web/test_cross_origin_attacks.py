@@ -92,14 +92,11 @@ def attacker(live: str) -> Iterator[int]:
 
 
 @pytest.fixture(scope="module")
-def rebinding_browser() -> Iterator[Any]:
-    from playwright.sync_api import sync_playwright
-
+def rebinding_browser(playwright_driver: Any) -> Iterator[Any]:
     args = [*CHROMIUM_ARGS, f"--host-resolver-rules=MAP {REBIND} 127.0.0.1"]
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=args)
-        yield b
-        b.close()
+    b = playwright_driver.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=args)
+    yield b
+    b.close()
 
 
 @pytest.mark.parametrize("attacker_host", ["127.0.0.1", REBIND])  # same-site, cross-site

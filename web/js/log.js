@@ -41,6 +41,12 @@ function who(source) {
   return m ? `${label} @ ${m[1]}` : `${base} (${label})`;
 }
 
+// For the message bar: what kind of action it was; the log's row says who.
+export function describeSource(source) {
+  const label = (source || "").split("#", 2)[1];
+  return label === "viser" ? "3D view click" : who(source);
+}
+
 export class EventLog {
   constructor() { this.seen = new Set(); }
 
