@@ -2,10 +2,15 @@
 
 Everything numba compiles lives in this one file, because numba's cache checks only the
 file of the function it compiles: a caller in another file would keep a stale callee.
-``servo_run`` (the 10 kHz plant), ``pose_scalar`` and ``tip_scalar`` (its outputs) and
-``loop_run`` (``sim.control_law`` and the plant fused, for ``sim.plant.fused``) are scalar loops,
-compiled with ``cache=True`` when numba is importable, else plain Python. Their numpy
-references are ``sim.plant.reference.servo_run_reference`` and
+The plant crosses the boundary as two flat float64 vectors, its state (offsets ``X`` …
+``PLAY``) and its constants (``AD`` … ``THRESH``), read by fixed offsets inside: numba
+unboxes each array argument of a call from Python for ~60 ns and each ``reshape`` costs
+~30 ns, which at 1 kHz ticks is most of the budget. ``advance_packed`` (one outer tick of
+the plant, readings included), ``loop_run`` (``sim.control_law`` and the plant fused, for
+``sim.plant.fused``) and ``readings_packed`` are the entry points, compiled with
+``cache=True`` when numba is importable, else plain Python. The noise comes in as unit
+normal draws made ahead (``fill_normal``, the values numpy's generator gives). The numpy
+references are ``sim.plant.reference.servo_run_reference`` (through ``servo_run``) and
 ``sim.plant.mechanics.pose_from_lever``; tests hold each pair together.
 
 One servo period, in order (sample, compute, actuate: a one-period delay as on the DSP):
@@ -17,7 +22,7 @@ One servo period, in order (sample, compute, actuate: a one-period delay as on t
 4. Prandtl–Ishlinskii play operators give the free extension u = d·H(V) (hysteresis);
 5. the mechanism advances exactly (zero-order hold) with u held over the period.
 
-``pars`` packs the scalars, see ``PARS``; ``state`` rows are described in ``sim.plant.stage``.
+``pars`` packs the scalars, see ``PARS``; ``sim.plant.stage`` names the state's parts.
 """
 
 from __future__ import annotations
@@ -61,6 +66,199 @@ PARS = (
 P = {name: i for i, name in enumerate(PARS)}
 
 
+# --- the packed plant: offsets into the state and constant vectors ---
+# state: q and q̇ (6), amplifier V, integrator, notch (3x2), gauge reading (µm)
+X, VOLTS, INTEG, NOTCH, GAUGE = 0, 6, 9, 12, 18
+# state: servo on (1.0), set voltage (V), targets (µm), present probe noise (pose units)
+SERVO, VSET, TARGETS, PROBE_NOISE = 21, 24, 27, 30
+SCRATCH = 33  # 9: free extensions u and the next mechanism state, inside a call
+PLAY = 42  # 3 x n_ops play operator outputs, row per actuator
+AD, BD, SKEW, JG, HESS, TINV = 0, 36, 54, 63, 72, 99  # constants: 6x6, 6x3, 3x3, 3x3, 3x3x3, 3x3
+KAPPA, SPAN, SENSOR_UM, STRAIN_UM, NOPS = 108, 109, 110, 113, 114  # scalars, 3 probe sigmas
+PARS_AT = 115  # len(PARS) scalars, then the n_ops play thresholds (V)
+THRESH = PARS_AT + len(PARS)
+# readings vector: true pose, true tip, probe pose (true + noise), gauge, volts, servo on
+R_TRUE, R_TIP, R_SENSOR, R_GAUGE, R_VOLTS, R_SERVO, N_READ = 0, 3, 6, 9, 12, 15, 18
+
+
+def _tip_free(s: FloatArray, c: FloatArray) -> None:
+    """Free extensions u = d·H(V) (µm) into s[SCRATCH:SCRATCH+3] (Prandtl–Ishlinskii)."""
+    n_ops = int(c[NOPS])
+    d, w_lin, w_play = c[PARS_AT + 7], c[PARS_AT + 5], c[PARS_AT + 6]
+    for i in range(3):
+        acc = 0.0
+        for j in range(n_ops):
+            acc += s[PLAY + n_ops * i + j]
+        s[SCRATCH + i] = d * (w_lin * s[VOLTS + i] + w_play * acc / n_ops)
+
+
+def _servo_steps(n_steps: int, s: FloatArray, c: FloatArray, noise: FloatArray, pos: int) -> None:
+    """Advance the packed plant n_steps servo periods in place (steps 1-5 above).
+
+    The gauge noise of step k, actuator i is c[STRAIN_UM] · noise[pos + 3k + i] (unit
+    normal draws, in the order the stage's strain stream gives them).
+
+    One function on purpose (longer than the house's 40 lines): split into per-actuator
+    helpers, numba ran it at half the speed.
+    """
+    p = PARS_AT
+    kp, ki_ts, vmin, vmax, slew = c[p], c[p + 1], c[p + 2], c[p + 3], c[p + 4]
+    w_lin, w_play, d, a, b = c[p + 5], c[p + 6], c[p + 7], c[p + 8], c[p + 9]
+    l0, span = c[p + 13], c[p + 14]
+    nb0, nb1, nb2, na1, na2 = c[p + 15], c[p + 16], c[p + 17], c[p + 18], c[p + 19]
+    sigma = c[STRAIN_UM]
+    n_ops = int(c[NOPS])
+    u, nxt = SCRATCH, SCRATCH + 3
+    _tip_free(s, c)
+    for k in range(n_steps):
+        for i in range(3):
+            tip = a * s[u + i] + b * s[X + i]  # 1. gauge sample
+            r = (tip - l0) / span
+            g = tip + c[p + 10 + i] * span * (r * r - 0.75 * r) + sigma * noise[pos + 3 * k + i]
+            s[GAUGE + i] = g
+            if s[SERVO + i] > 0.5:  # 2. PI servo, conditional integration
+                err = s[TARGETS + i] - g
+                trial = s[INTEG + i] + ki_ts * err
+                vc = trial + kp * err
+                if not ((vc > vmax and err > 0.0) or (vc < vmin and err < 0.0)):
+                    s[INTEG + i] = trial
+                pi = s[INTEG + i] + kp * err
+                vc = nb0 * pi + s[NOTCH + 2 * i]  # notch, direct form II transposed
+                s[NOTCH + 2 * i] = nb1 * pi - na1 * vc + s[NOTCH + 2 * i + 1]
+                s[NOTCH + 2 * i + 1] = nb2 * pi - na2 * vc
+                vc = min(max(vc, vmin), vmax)
+            else:
+                vc = min(max(s[VSET + i], vmin), vmax)
+            v = s[VOLTS + i]
+            v = min(max(v + min(max(vc - v, -slew), slew), vmin), vmax)  # 3. slew, clip
+            s[VOLTS + i] = v
+            acc = 0.0
+            for j in range(n_ops):  # 4. play operators
+                th = c[THRESH + j]
+                z = max(v - th, min(v + th, s[PLAY + n_ops * i + j]))
+                s[PLAY + n_ops * i + j] = z
+                acc += z
+            s[u + i] = d * (w_lin * v + w_play * acc / n_ops)
+        for r6 in range(6):  # 5. exact ZOH of the mechanism
+            acc = 0.0
+            for j in range(6):
+                acc += c[AD + 6 * r6 + j] * s[X + j]
+            for j in range(3):
+                acc += c[BD + 3 * r6 + j] * s[u + j]
+            s[nxt + r6] = acc
+        for r6 in range(6):
+            s[X + r6] = s[nxt + r6]
+
+
+def _true_pose(s: FloatArray, c: FloatArray, out: FloatArray, o: int) -> None:
+    """``mechanics.pose_from_lever`` of the state into out[o:o+3]: v = S q through the
+    exact geometry to second order, γ reduced by κ (l₁l₂ + l₂l₃ + l₃l₁)/S², l = T⁻¹ q."""
+    q0, q1, q2 = s[X], s[X + 1], s[X + 2]
+    v0 = c[SKEW] * q0 + c[SKEW + 1] * q1 + c[SKEW + 2] * q2
+    v1 = c[SKEW + 3] * q0 + c[SKEW + 4] * q1 + c[SKEW + 5] * q2
+    v2 = c[SKEW + 6] * q0 + c[SKEW + 7] * q1 + c[SKEW + 8] * q2
+    for k in range(3):
+        h = HESS + 9 * k
+        acc = c[JG + 3 * k] * v0 + c[JG + 3 * k + 1] * v1 + c[JG + 3 * k + 2] * v2
+        acc += 0.5 * (
+            v0 * (c[h] * v0 + c[h + 1] * v1 + c[h + 2] * v2)
+            + v1 * (c[h + 3] * v0 + c[h + 4] * v1 + c[h + 5] * v2)
+            + v2 * (c[h + 6] * v0 + c[h + 7] * v1 + c[h + 8] * v2)
+        )
+        out[o + k] = acc
+    l0 = c[TINV] * q0 + c[TINV + 1] * q1 + c[TINV + 2] * q2
+    l1 = c[TINV + 3] * q0 + c[TINV + 4] * q1 + c[TINV + 5] * q2
+    l2 = c[TINV + 6] * q0 + c[TINV + 7] * q1 + c[TINV + 8] * q2
+    cross = l0 * l1 + l1 * l2 + l2 * l0
+    out[o + 2] *= 1.0 - c[KAPPA] * cross / (c[SPAN] * c[SPAN])
+
+
+def _readings_packed(s: FloatArray, c: FloatArray, out: FloatArray) -> None:
+    """The readings vector (``R_*``) of a packed state: no time passes, nothing drawn."""
+    _true_pose(s, c, out, R_TRUE)
+    _tip_free(s, c)
+    a, b = c[PARS_AT + 8], c[PARS_AT + 9]
+    for i in range(3):
+        out[R_TIP + i] = a * s[SCRATCH + i] + b * s[X + i]  # true tip l = a u + b q
+        out[R_SENSOR + i] = out[R_TRUE + i] + s[PROBE_NOISE + i]
+        out[R_GAUGE + i] = s[GAUGE + i]
+        out[R_VOLTS + i] = s[VOLTS + i]
+        out[R_SERVO + i] = s[SERVO + i]
+
+
+def _advance_packed(
+    n_steps: int,
+    s: FloatArray,
+    c: FloatArray,
+    strain: FloatArray,
+    strain_pos: int,
+    probe: FloatArray,
+    probe_pos: int,
+    out: FloatArray,
+) -> None:
+    """One outer tick of the plant in one call: n_steps servo periods, then (if any) the
+    probes' new noise c[SENSOR_UM + i] · probe[probe_pos + i], then the readings into out."""
+    if n_steps > 0:
+        _servo_steps(n_steps, s, c, strain, strain_pos)
+        for i in range(3):
+            s[PROBE_NOISE + i] = c[SENSOR_UM + i] * probe[probe_pos + i]
+    _readings_packed(s, c, out)
+
+
+def _fill_normal(rng: np.random.Generator, out: FloatArray) -> None:
+    """Unit normal draws into out: the values ``rng.standard_normal`` gives, at a third of
+    numpy's cost each (numba runs numpy's ziggurat on the same bit generator)."""
+    for i in range(out.shape[0]):
+        out[i] = rng.standard_normal()
+
+
+# --- the closed loop: the control law (``sim.control_law``, compiled here) and the plant ---
+_law_step = control_law.control_law_step
+# numba caches a function by its own file and bytecode only: the fused loop inlines the
+# control law from another file, so a digest of that file rides in its closure, and
+# numba's cache key (which hashes closure contents) changes with the law's source.
+_LAW_DIGEST = hashlib.sha256(Path(control_law.__file__).read_bytes()).hexdigest()
+
+
+def _make_loop_run(law_digest: str) -> Callable[..., None]:
+    def _loop_run_scalar(
+        n_ticks: int,
+        steps: int,
+        dt: float,
+        law: tuple[FloatArray, FloatArray, FloatArray],
+        s: FloatArray,
+        c: FloatArray,
+        noise: tuple[FloatArray, int, FloatArray, int],
+    ) -> None:
+        """n_ticks outer periods: control law, then ``steps`` servo periods, then the probes
+        read the pose. law = (state, config, output) vectors of ``sim.control_law``;
+        s, c the packed plant; noise = (strain draws, first, probe draws, first)."""
+        if len(law_digest) == 0:  # never: the digest is here for numba's cache key
+            return
+        st, cfg, out = law
+        strain, strain_pos, probe, probe_pos = noise
+        gauge = s[GAUGE:SERVO]
+        sensor = np.empty(3)
+        _true_pose(s, c, sensor, 0)
+        for i in range(3):
+            sensor[i] += s[PROBE_NOISE + i]
+        for k in range(n_ticks):
+            _law_step(st, cfg, gauge, sensor, True, dt, out)
+            for i in range(3):
+                s[TARGETS + i] = out[i]
+            _servo_steps(steps, s, c, strain, strain_pos + 3 * steps * k)
+            _true_pose(s, c, sensor, 0)
+            for i in range(3):
+                z = c[SENSOR_UM + i] * probe[probe_pos + 3 * k + i]
+                s[PROBE_NOISE + i] = z
+                sensor[i] += z
+
+    return _loop_run_scalar
+
+
+_loop_run_scalar = _make_loop_run(_LAW_DIGEST)
+
+
 def _servo_run_scalar(
     n_steps: int,
     targets_um: FloatArray,
@@ -78,160 +276,22 @@ def _servo_run_scalar(
     thresholds_v: FloatArray,
     pars: FloatArray,
 ) -> None:
-    """Advance the plant n_steps servo periods in place (scalar loops for numba).
-
-    One function on purpose (longer than the house's 40 lines): split into per-actuator
-    helpers, numba ran it at half the speed.
-    """
-    kp, ki_ts, vmin, vmax, slew = pars[0], pars[1], pars[2], pars[3], pars[4]
-    w_lin, w_play, d, a, b = pars[5], pars[6], pars[7], pars[8], pars[9]
-    l0, span = pars[13], pars[14]
-    nb0, nb1, nb2, na1, na2 = pars[15], pars[16], pars[17], pars[18], pars[19]
+    """``_servo_steps`` on separate arrays, in place, with the gauge noise as an
+    (n_steps, 3) array in µm: the form of ``reference.servo_run_reference``, for tests."""
     n_ops = thresholds_v.shape[0]
-    u = np.empty(3)
-    x_new = np.empty(6)
-    _tip_free(volts, play, pars, u)
-    for k in range(n_steps):
-        for i in range(3):
-            tip = a * u[i] + b * x[i]  # 1. gauge sample
-            s = (tip - l0) / span
-            gauge[i] = tip + pars[10 + i] * span * (s * s - 0.75 * s) + noise_um[k, i]
-            if servo_on[i] > 0.5:  # 2. PI servo, conditional integration
-                err = targets_um[i] - gauge[i]
-                trial = integ[i] + ki_ts * err
-                vc = trial + kp * err
-                if not ((vc > vmax and err > 0.0) or (vc < vmin and err < 0.0)):
-                    integ[i] = trial
-                pi = integ[i] + kp * err
-                vc = nb0 * pi + notch[i, 0]  # notch, direct form II transposed
-                notch[i, 0] = nb1 * pi - na1 * vc + notch[i, 1]
-                notch[i, 1] = nb2 * pi - na2 * vc
-                vc = min(max(vc, vmin), vmax)
-            else:
-                vc = min(max(voltage_set_v[i], vmin), vmax)
-            v = min(max(volts[i] + min(max(vc - volts[i], -slew), slew), vmin), vmax)  # 3.
-            volts[i] = v
-            acc = 0.0
-            for j in range(n_ops):  # 4. play operators
-                z = max(v - thresholds_v[j], min(v + thresholds_v[j], play[i, j]))
-                play[i, j] = z
-                acc += z
-            u[i] = d * (w_lin * v + w_play * acc / n_ops)
-        for r in range(6):  # 5. exact ZOH of the mechanism
-            acc = 0.0
-            for c in range(6):
-                acc += ad[r, c] * x[c]
-            for c in range(3):
-                acc += bd[r, c] * u[c]
-            x_new[r] = acc
-        x[:] = x_new
-
-
-def _tip_free(volts: FloatArray, play: FloatArray, pars: FloatArray, out: FloatArray) -> None:
-    """Free extensions u = d·H(V) (µm) from the amplifier voltages and play operators."""
-    n_ops = play.shape[1]
-    for i in range(3):
-        out[i] = pars[7] * (pars[5] * volts[i] + pars[6] * play[i].sum() / n_ops)
-
-
-def _tip_scalar(
-    x: FloatArray, volts: FloatArray, play: FloatArray, pars: FloatArray, out: FloatArray
-) -> None:
-    """True tip extensions l = a u + b q (µm) of a state: no noise, no gauge curve."""
-    _tip_free(volts, play, pars, out)
-    for i in range(3):
-        out[i] = pars[8] * out[i] + pars[9] * x[i]
-
-
-def _pose_scalar(
-    q: FloatArray,
-    skew: FloatArray,
-    jg: FloatArray,
-    hess: FloatArray,
-    tinv: FloatArray,
-    kappa: float,
-    span: float,
-    out: FloatArray,
-) -> None:
-    """``mechanics.pose_from_lever`` as scalar loops (exact geometry to second order)."""
-    v = np.zeros(3)
-    le = np.zeros(3)
-    for i in range(3):
-        for j in range(3):
-            v[i] += skew[i, j] * q[j]
-            le[i] += tinv[i, j] * q[j]
-    for k in range(3):
-        acc = 0.0
-        for i in range(3):
-            acc += jg[k, i] * v[i]
-            for j in range(3):
-                acc += 0.5 * hess[k, i, j] * v[i] * v[j]
-        out[k] = acc
-    cross = le[0] * le[1] + le[1] * le[2] + le[2] * le[0]
-    out[2] *= 1.0 - kappa * cross / (span * span)
-
-
-def _readings_scalar(
-    x: FloatArray,
-    volts: FloatArray,
-    play: FloatArray,
-    pars: FloatArray,
-    geo: tuple[FloatArray, FloatArray, FloatArray, FloatArray, float, float],
-    out: FloatArray,
-) -> None:
-    """True pose into out[0:3] and true tip extensions into out[3:6], in one call (each
-    call from Python costs microseconds of argument unboxing)."""
-    skew, jg, hess, tinv, kappa, span = geo
-    _pose_scalar(x[:3], skew, jg, hess, tinv, kappa, span, out[:3])
-    _tip_scalar(x, volts, play, pars, out[3:6])
-
-
-# --- the closed loop: the control law (``sim.control_law``, compiled here) and the plant ---
-_law_step = control_law.control_law_step
-# numba caches a function by its own file and bytecode only: the fused loop inlines the
-# control law from another file, so a digest of that file rides in its closure, and
-# numba's cache key (which hashes closure contents) changes with the law's source.
-_LAW_DIGEST = hashlib.sha256(Path(control_law.__file__).read_bytes()).hexdigest()
-
-
-def _make_loop_run(law_digest: str) -> Callable[..., None]:
-    def _loop_run_scalar(
-        n_ticks: int,
-        steps: int,
-        dt: float,
-        law: tuple[FloatArray, FloatArray, FloatArray],
-        sensor: FloatArray,
-        strain_noise: FloatArray,
-        sensor_noise: FloatArray,
-        plant: tuple[FloatArray, ...],
-        geo: tuple[FloatArray, FloatArray, FloatArray, FloatArray, float, float],
-    ) -> None:
-        """n_ticks outer periods: control law, then ``steps`` servo periods, then the probes
-        read the pose. law = (state, config, output) vectors of ``sim.control_law``;
-        plant = the arguments of ``servo_run`` from servo_on on, targets and noise left out."""
-        if len(law_digest) == 0:  # never: the digest is here for numba's cache key
-            return
-        st, cfg, out = law
-        servo_on, vset, x, volts, integ, play, notch, gauge, ad, bd, thresholds, pars = plant
-        skew, jg, hess, tinv, kappa, span = geo
-        pose = np.zeros(3)
-        targets = np.zeros(3)
-        for k in range(n_ticks):
-            _law_step(st, cfg, gauge, sensor, True, dt, out)
-            for i in range(3):
-                targets[i] = out[i]
-            _servo_run_scalar(
-                steps, targets, servo_on, vset, strain_noise[k * steps : (k + 1) * steps],
-                x, volts, integ, play, notch, gauge, ad, bd, thresholds, pars,
-            )  # fmt: skip
-            _pose_scalar(x[:3], skew, jg, hess, tinv, kappa, span, pose)
-            for i in range(3):
-                sensor[i] = pose[i] + sensor_noise[k, i]
-
-    return _loop_run_scalar
-
-
-_loop_run_scalar = _make_loop_run(_LAW_DIGEST)
+    s = np.zeros(PLAY + 3 * n_ops)
+    c = np.zeros(THRESH + n_ops)
+    parts = ((X, x), (VOLTS, volts), (INTEG, integ), (NOTCH, notch), (GAUGE, gauge))
+    for at, a in (*parts, (SERVO, servo_on), (VSET, voltage_set_v), (TARGETS, targets_um)):
+        s[at : at + a.size] = a.ravel()
+    s[PLAY:] = play.ravel()
+    c[AD:BD], c[BD:SKEW] = ad.ravel(), bd.ravel()
+    c[STRAIN_UM], c[NOPS] = 1.0, n_ops
+    c[PARS_AT:THRESH], c[THRESH:] = pars, thresholds_v
+    servo_steps(n_steps, s, c, np.ascontiguousarray(noise_um, dtype=np.float64).ravel(), 0)
+    for at, a in parts:
+        a[...] = s[at : at + a.size].reshape(a.shape)
+    play[...] = s[PLAY:].reshape(play.shape)
 
 
 def _compile() -> bool:
@@ -242,53 +302,52 @@ def _compile() -> bool:
     except ImportError:  # pragma: no cover - numba is a declared dependency
         return False
     g = globals()
-    compiled = {}
     cache = True
     for name in _SCALAR:
         # Helpers are inlined into their callers at numba's IR level: a call between
-        # compiled functions marshals every array argument (a split servo step ran at
-        # half speed).
+        # compiled functions marshals every array argument.
         inline: Literal["never", "always"] = "never" if name in _ENTRY_POINTS else "always"
         # The plant's arithmetic may be reassociated (2x faster, differences at 1e-16);
-        # the control law must not, so that the compiled law equals the interpreted one.
-        fast = name in _FASTMATH
+        # the control law must not, so that the compiled law equals the interpreted one,
+        # and neither may the normal draws, so that they equal numpy's.
+        fast = name not in _EXACT
         try:
-            compiled[name] = numba.njit(cache=cache, nogil=True, inline=inline, fastmath=fast)(
-                g[name]
-            )
+            g[name] = numba.njit(cache=cache, nogil=True, inline=inline, fastmath=fast)(g[name])
         except RuntimeError as exc:  # no writable cache directory: compile every run
             _log.warning("numba cannot cache the plant kernels (%s); set NUMBA_CACHE_DIR", exc)
             cache = False
-            compiled[name] = numba.njit(cache=False, nogil=True, inline=inline, fastmath=fast)(
-                g[name]
-            )
-        g[name] = compiled[name]
+            g[name] = numba.njit(cache=False, nogil=True, inline=inline, fastmath=fast)(g[name])
     return True
 
 
+# Callees first: a caller resolves these globals when it is compiled.
 _SCALAR = (
     "_tip_free",
-    "_servo_run_scalar",
-    "_tip_scalar",
-    "_pose_scalar",
-    "_readings_scalar",
+    "_servo_steps",
+    "_true_pose",
+    "_readings_packed",
+    "_advance_packed",
+    "_fill_normal",
     "_law_step",
     "_loop_run_scalar",
 )
-_FASTMATH = ("_tip_free", "_servo_run_scalar", "_tip_scalar", "_pose_scalar", "_readings_scalar")
-# Called from Python: compiled as functions of their own (and inlined nowhere).
+# Called from Python, or the plant's part of the fused loop (which keeps its fastmath
+# there as a call of its own): compiled as functions of their own and inlined nowhere.
 _ENTRY_POINTS = (
-    "_servo_run_scalar",
-    "_tip_scalar",
-    "_pose_scalar",
-    "_readings_scalar",
+    "_servo_steps",
+    "_true_pose",
+    "_readings_packed",
+    "_advance_packed",
+    "_fill_normal",
     "_loop_run_scalar",
 )
+_EXACT = ("_law_step", "_loop_run_scalar", "_fill_normal")
 COMPILED = _compile()
-servo_run: Callable[..., None] = globals()["_servo_run_scalar"]
-tip_scalar: Callable[..., None] = globals()["_tip_scalar"]
-pose_scalar: Callable[..., None] = globals()["_pose_scalar"]
-readings_scalar: Callable[..., None] = globals()["_readings_scalar"]
+servo_steps: Callable[..., None] = globals()["_servo_steps"]
+servo_run = _servo_run_scalar
+readings_packed: Callable[..., None] = globals()["_readings_packed"]
+advance_packed: Callable[..., None] = globals()["_advance_packed"]
+fill_normal: Callable[..., None] = globals()["_fill_normal"]
 loop_run: Callable[..., None] = globals()["_loop_run_scalar"]
 # The control law as compiled into ``loop_run`` (tests hold it to the interpreted one).
 law_step: Callable[..., None] = globals()["_law_step"]

@@ -4,7 +4,9 @@
 dt and returns what the hardware would report (strain gauges, amplifier voltages, the
 eddy-current pose) together with the simulator's truth. Time is virtual: it passes only
 inside ``advance``. Noise comes from two generators spawned from ``seed`` (gauges and
-probes), so a run is reproducible and ``reset`` continues the same streams.
+probes), so a run is reproducible and ``reset`` continues the same streams; each is
+drawn ahead in blocks (``NoiseStream``) that the compiled kernel reads, so a tick crosses
+into compiled code once and allocates nothing.
 """
 
 from __future__ import annotations
@@ -82,8 +84,62 @@ def _pack_pars(p: PlantParams, mech: Mechanism, thresholds_v: FloatArray) -> Flo
     return np.array([values[name] for name in kernel.PARS], dtype=np.float64)
 
 
+class NoiseStream:
+    """Unit normal draws of one generator, made ahead in blocks for the compiled kernel.
+
+    ``take(n)`` hands out the next n values as (buffer, first index): the same sequence
+    ``rng.standard_normal`` would give value by value, however the calls split it.
+    """
+
+    def __init__(self, rng: np.random.Generator, block: int = 1 << 15) -> None:
+        self._rng = rng
+        self._block = block
+        self._buf = np.empty(0)
+        self._pos = 0
+
+    def take(self, n: int) -> tuple[FloatArray, int]:
+        """The next n draws: ``buf[pos : pos + n]`` of the returned (buf, pos)."""
+        pos = self._pos
+        if pos + n > self._buf.shape[0]:
+            left = self._buf[pos:]
+            buf = np.empty(max(self._block, n))
+            buf[: left.shape[0]] = left
+            kernel.fill_normal(self._rng, buf[left.shape[0] :])
+            self._buf, pos = buf, 0
+        self._pos = pos + n
+        return self._buf, pos
+
+
+def _pack_const(
+    p: PlantParams, mech: Mechanism, thresholds_v: FloatArray, pars: FloatArray
+) -> FloatArray:
+    """The constant vector of ``sim.plant.kernel`` (offsets ``AD`` … ``THRESH``)."""
+    k = kernel
+    const = np.zeros(k.THRESH + thresholds_v.shape[0])
+    const[k.AD : k.BD] = mech.ad.ravel()
+    const[k.BD : k.SKEW] = mech.bd.ravel()
+    const[k.SKEW : k.JG] = mech.skew.ravel()
+    const[k.JG : k.HESS] = mech.geometry_jacobian.ravel()
+    const[k.HESS : k.TINV] = mech.geometry_hessian.ravel()
+    const[k.TINV : k.KAPPA] = np.linalg.inv(mech.transmission).ravel()
+    const[k.KAPPA] = p.rotation_coupling
+    const[k.SPAN] = p.stroke.max_um - p.stroke.min_um
+    const[k.SENSOR_UM : k.SENSOR_UM + 3] = p.sensor_noise
+    const[k.STRAIN_UM] = p.strain_noise_um
+    const[k.NOPS] = thresholds_v.shape[0]
+    const[k.PARS_AT : k.THRESH] = pars
+    const[k.THRESH :] = thresholds_v
+    return const
+
+
 class SimulatedStage:
-    """The stage of the paper, simulated; see the module docstring."""
+    """The stage of the paper, simulated; see the module docstring.
+
+    The plant's state is one float64 vector (``kernel.X`` … ``kernel.PLAY``) and its
+    constants another; ``x``, ``volts``, ``integ``, ``play``, ``notch``, ``gauge``,
+    ``servo``, ``voltage_set`` and ``targets`` are views of the state, ``pars``,
+    ``thresholds_v`` views of the constants.
+    """
 
     def __init__(self, params: PlantParams | None = None, seed: int = 0) -> None:
         self.params = params if params is not None else PlantParams()
@@ -93,61 +149,53 @@ class SimulatedStage:
         n_ops = self.params.hysteresis_operators
         # Play thresholds spread over half the amplifier span: loops of every size.
         span_v = self.params.voltage_max_v - self.params.voltage_min_v
-        self.thresholds_v = 0.5 * span_v * np.arange(1, n_ops + 1) / (n_ops + 1)
-        self.pars = _pack_pars(self.params, self.mechanism, self.thresholds_v)
-        self._ad = np.ascontiguousarray(self.mechanism.ad)
-        self._bd = np.ascontiguousarray(self.mechanism.bd)
-        self._lever_to_l = np.linalg.inv(self.mechanism.transmission)
-        mech = self.mechanism
-        # Arguments of kernel.pose_scalar after q: the output map of mechanics.pose_from_lever.
-        self._geo = (
-            np.ascontiguousarray(mech.skew),
-            np.ascontiguousarray(mech.geometry_jacobian),
-            np.ascontiguousarray(mech.geometry_hessian),
-            self._lever_to_l,
-            float(self.params.rotation_coupling),
-            float(self.stroke.max_um - self.stroke.min_um),
-        )
+        thresholds_v = 0.5 * span_v * np.arange(1, n_ops + 1) / (n_ops + 1)
+        pars = _pack_pars(self.params, self.mechanism, thresholds_v)
+        self._const = _pack_const(self.params, self.mechanism, thresholds_v, pars)
+        k, c = kernel, self._const
+        self.pars = c[k.PARS_AT : k.THRESH]
+        self.thresholds_v = c[k.THRESH :]
+        self._ad = c[k.AD : k.BD].reshape(6, 6)
+        self._bd = c[k.BD : k.SKEW].reshape(6, 3)
+        self._state = np.zeros(k.PLAY + 3 * n_ops)
+        s = self._state
+        self.x = s[k.X : k.VOLTS]  # lever inputs q (µm) and their rates (µm/s)
+        self.volts = s[k.VOLTS : k.INTEG]
+        self.integ = s[k.INTEG : k.NOTCH]
+        self.notch = s[k.NOTCH : k.GAUGE].reshape(3, 2)  # the servo notch's state per actuator
+        self.gauge = s[k.GAUGE : k.SERVO]
+        self.servo = s[k.SERVO : k.VSET]
+        self.voltage_set = s[k.VSET : k.TARGETS]
+        self.targets = s[k.TARGETS : k.PROBE_NOISE]
+        self._sensor_noise = s[k.PROBE_NOISE : k.SCRATCH]  # the present probe reading's noise
+        self.play = s[k.PLAY :].reshape(3, n_ops)
         strain_seq, sensor_seq = np.random.SeedSequence(seed).spawn(2)
-        self._rng_strain = np.random.Generator(np.random.PCG64(strain_seq))
-        self._rng_sensor = np.random.Generator(np.random.PCG64(sensor_seq))
-        self._out = np.zeros(6)  # scratch for readings(): true pose, true tip
+        self._strain = NoiseStream(np.random.Generator(np.random.PCG64(strain_seq)))
+        self._probe = NoiseStream(np.random.Generator(np.random.PCG64(sensor_seq)))
+        self._out = np.zeros(kernel.N_READ)  # scratch for the readings vector
         self.reset()
         self._warm_up()
 
     def _warm_up(self) -> None:
         """Call each compiled kernel once on scratch state, so that loading (or compiling)
         them happens here and not in the first tick of a real-time loop."""
-        x, volts, integ, play, notch, gauge = (
-            a.copy() for a in (self.x, self.volts, self.integ, self.play, self.notch, self.gauge)
-        )
-        zeros = np.zeros(3)
-        kernel.servo_run(
-            1, zeros, self.servo, zeros, np.zeros((1, 3)), x, volts, integ, play, notch, gauge,
-            self._ad, self._bd, self.thresholds_v, self.pars,
-        )  # fmt: skip
-        self.true_pose_array()
-        self.true_tip_um()
+        state = self._state.copy()
+        buf = np.zeros(3 * self.steps_for(1.0 / self.servo_rate_hz))
+        kernel.advance_packed(1, state, self._const, buf, 0, buf, 0, np.zeros(kernel.N_READ))
         self.readings()
 
     # ----- state -----
     def reset(self) -> None:
         """Back to rest (0 V, servo on, demagnetised stacks); the noise streams continue."""
-        self.x = np.zeros(6)  # lever inputs q (µm) and their rates (µm/s)
-        self.volts = np.zeros(3)
-        self.integ = np.zeros(3)
-        self.play = np.zeros((3, self.params.hysteresis_operators))
-        self.notch = np.zeros((3, 2))  # the servo notch's filter state per actuator
-        self.gauge = np.zeros(3)
-        self.servo = np.ones(3)
-        self.voltage_set = np.zeros(3)
-        self.targets = np.zeros(3)
+        self._state[:] = 0.0
+        self.servo[:] = 1.0
         self.t_s = 0.0
         self._steps = 0
-        self._sensor_noise = self._draw_sensor_noise()
+        self._draw_sensor_noise()
 
-    def _draw_sensor_noise(self) -> FloatArray:
-        return np.asarray(self.params.sensor_noise) * self._rng_sensor.standard_normal(3)
+    def _draw_sensor_noise(self) -> None:
+        buf, pos = self._probe.take(3)
+        self._sensor_noise[:] = np.asarray(self.params.sensor_noise) * buf[pos : pos + 3]
 
     def set_servo(self, on: bool | tuple[bool, bool, bool]) -> None:
         """Servo on (strain-gauge PI) or off (voltage mode) per actuator, without a jump."""
@@ -167,7 +215,7 @@ class SimulatedStage:
     def set_voltage(self, voltage_v: Sequence[float]) -> None:
         """Amplifier command (V) for actuators in voltage mode; clipped to −20…120 V."""
         v = _triple(voltage_v, "voltage_v")
-        self.voltage_set = np.clip(v, self.params.voltage_min_v, self.params.voltage_max_v)
+        self.voltage_set[:] = np.clip(v, self.params.voltage_min_v, self.params.voltage_max_v)
 
     # ----- time -----
     def steps_for(self, dt_s: float) -> int:
@@ -179,7 +227,8 @@ class SimulatedStage:
             raise ValueError(f"dt_s={dt_s} is not a multiple of the servo period")
         return int(n)
 
-    def _check_targets(self, targets_um: Sequence[float] | FloatArray) -> FloatArray:
+    def _set_targets(self, targets_um: Sequence[float] | FloatArray) -> None:
+        """Check the targets against the stroke, then hold them (clipped to it)."""
         # Scalar Python: this runs every outer tick, and numpy's small-array calls cost more.
         if len(targets_um) != 3:
             raise ValueError(f"targets_um needs 3 values, got {len(targets_um)}")
@@ -190,80 +239,71 @@ class SimulatedStage:
                 if not math.isfinite(v):
                     raise ValueError("targets_um must be finite")
                 raise ValueError(f"targets_um {t} outside the stroke {lo:g}…{hi:g} µm")
-        return np.array([min(max(v, lo), hi) for v in t])
+        tg = self.targets
+        tg[0], tg[1], tg[2] = (min(max(v, lo), hi) for v in t)
 
     def advance(self, targets_um: Sequence[float], dt_s: float) -> PlantReadings:
         """Run the inner PI servo (10 kHz) and the mechanism for dt_s (whole servo periods)."""
-        self.targets = self._check_targets(targets_um)
+        return self._to_readings(self.advance_vector(targets_um, dt_s))
+
+    def advance_vector(self, targets_um: Sequence[float], dt_s: float) -> FloatArray:
+        """``advance`` as the kernel's readings vector (``kernel.R_*``: true pose, true tip,
+        probe pose, gauge, volts, servo), for callers that build their own records.
+
+        The vector is scratch: the next call overwrites it."""
+        self._set_targets(targets_um)
         n = self.steps_for(dt_s)
+        strain, strain_pos = self._strain.take(3 * n)
+        probe, probe_pos = self._probe.take(3) if n else (self._out, 0)
+        kernel.advance_packed(
+            n, self._state, self._const, strain, strain_pos, probe, probe_pos, self._out
+        )
         if n:
-            noise = self.params.strain_noise_um * self._rng_strain.standard_normal((n, 3))
-            kernel.servo_run(
-                n, self.targets, self.servo, self.voltage_set, noise, self.x, self.volts,
-                self.integ, self.play, self.notch, self.gauge, self._ad, self._bd,
-                self.thresholds_v, self.pars,
-            )  # fmt: skip
             self._steps += n
             self.t_s = self._steps / self.servo_rate_hz
-            self._sensor_noise = self._draw_sensor_noise()
-        return self.readings()
+        return self._out
 
     def run_law(
         self, law_state: FloatArray, law_config: FloatArray, out: FloatArray, dt_s: float, n: int
     ) -> None:
         """Run ``sim.control_law`` and the plant together for n outer periods of dt_s, in
         one compiled call: ``law_state`` and ``out`` (float64 vectors of the law's layout)
-        are advanced in place. The noise comes from this stage's generators in the order
-        ``advance`` draws it, so a fused run equals n updates each followed by ``advance``."""
+        are advanced in place. The noise comes from this stage's streams in the order
+        ``advance`` takes it, so a fused run equals n updates each followed by ``advance``."""
         steps = self.steps_for(dt_s)
         if n <= 0:
             return
-        sensor = self.true_pose_array() + self._sensor_noise
-        strain_noise = self.params.strain_noise_um * self._rng_strain.standard_normal(
-            (n * steps, 3)
-        )
-        sensor_noise = np.asarray(self.params.sensor_noise) * self._rng_sensor.standard_normal(
-            (n, 3)
-        )
-        plant = (
-            self.servo, self.voltage_set, self.x, self.volts, self.integ, self.play,
-            self.notch, self.gauge, self._ad, self._bd, self.thresholds_v, self.pars,
-        )  # fmt: skip
+        noise = (*self._strain.take(3 * steps * n), *self._probe.take(3 * n))
         kernel.loop_run(
-            n, steps, dt_s, (law_state, law_config, out), sensor, strain_noise, sensor_noise,
-            plant, self._geo,
-        )  # fmt: skip
-        self.targets = out[:3].copy()
+            n, steps, dt_s, (law_state, law_config, out), self._state, self._const, noise
+        )
         self._steps += n * steps
         self.t_s = self._steps / self.servo_rate_hz
-        self._sensor_noise = sensor_noise[-1].copy()
 
     # ----- outputs -----
     def true_tip_um(self) -> FloatArray:
         """True tip extensions l = a u + b q (µm) of the present state."""
-        out = np.empty(3)
-        kernel.tip_scalar(self.x, self.volts, self.play, self.pars, out)
-        return out
+        kernel.readings_packed(self._state, self._const, self._out)
+        return self._out[kernel.R_TIP : kernel.R_TIP + 3].copy()
 
     def true_pose_array(self) -> FloatArray:
         """True pose (x µm, y µm, γ µrad) of the present state (``pose_from_lever``)."""
-        out = np.empty(3)
-        kernel.pose_scalar(self.x[:3], *self._geo, out)
-        return out
+        kernel.readings_packed(self._state, self._const, self._out)
+        return self._out[kernel.R_TRUE : kernel.R_TRUE + 3].copy()
 
     def readings(self) -> PlantReadings:
         """Current readings; no time passes and no noise is drawn."""
-        out = self._out
-        kernel.readings_scalar(self.x, self.volts, self.play, self.pars, self._geo, out)
-        p = out.tolist()
-        n = self._sensor_noise.tolist()
-        g, v, s = self.gauge.tolist(), self.volts.tolist(), self.servo.tolist()
+        kernel.readings_packed(self._state, self._const, self._out)
+        return self._to_readings(self._out)
+
+    def _to_readings(self, vec: FloatArray) -> PlantReadings:
+        p = vec.tolist()
         return PlantReadings(
             t_s=self.t_s,
-            strain_um=(g[0], g[1], g[2]),
-            voltage_v=(v[0], v[1], v[2]),
-            sensor_pose=Pose(p[0] + n[0], p[1] + n[1], p[2] + n[2]),
+            strain_um=(p[9], p[10], p[11]),
+            voltage_v=(p[12], p[13], p[14]),
+            sensor_pose=Pose(p[6], p[7], p[8]),
             true_pose=Pose(p[0], p[1], p[2]),
             true_l_um=(p[3], p[4], p[5]),
-            servo_on=(s[0] > 0.5, s[1] > 0.5, s[2] > 0.5),
+            servo_on=(p[15] > 0.5, p[16] > 0.5, p[17] > 0.5),
         )
