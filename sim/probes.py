@@ -23,7 +23,8 @@ from sim.types import FloatArray, Pose
 Triple = tuple[float, float, float]
 _URAD = 1e-6
 _UM_PER_MM = 1e3
-_NEWTON_STEPS = 3  # each quasi-Newton step gains a factor ~γ (1e-3): nm -> 1e-12 µm
+_NEWTON_STEPS = 6  # at most; each quasi-Newton step gains a factor ~γ (1e-3)
+_CONVERGED_UM = 1e-10  # a step this small leaves an error ~γ times smaller: 1e-13 µm
 
 
 def _default_points_mm() -> tuple[tuple[float, float], ...]:
@@ -66,36 +67,62 @@ class ProbeGeometry:
         return np.array(rows, dtype=np.float64)
 
     @cached_property
-    def _inverse_map(self) -> FloatArray:
-        inv: FloatArray = np.linalg.inv(self.linear_map()).astype(np.float64)
-        return inv
+    def _inverse_map(self) -> tuple[float, ...]:
+        """The rest Jacobian's inverse, row-major, as floats (scalar Python beats numpy on
+        3x3 by an order of magnitude, and this runs every tick of the console's loop)."""
+        inv = np.linalg.inv(self.linear_map())
+        return tuple(float(v) for v in inv.ravel())
+
+    @cached_property
+    def _rays(self) -> tuple[tuple[float, float, float, float, float, float], ...]:
+        """Per probe: target point p (µm, platform frame), direction n, probe face q (µm)."""
+        rays = []
+        for (px, py), (nx, ny), g0 in zip(self.points_mm, self.normals, self.gaps_um, strict=True):
+            p = (px * _UM_PER_MM, py * _UM_PER_MM)
+            rays.append((p[0], p[1], nx, ny, p[0] - g0 * nx, p[1] - g0 * ny))
+        return tuple(rays)
+
+    def _solve_linear(self, r0: float, r1: float, r2: float) -> Triple:
+        """A⁻¹ r: the pose change that changes the gaps by r at rest."""
+        a = self._inverse_map
+        return (
+            a[0] * r0 + a[1] * r1 + a[2] * r2,
+            a[3] * r0 + a[4] * r1 + a[5] * r2,
+            a[6] * r0 + a[7] * r1 + a[8] * r2,
+        )
+
+    def _gaps(self, x_um: float, y_um: float, gamma_urad: float) -> Triple:
+        """Exact gaps (µm): each probe's ray against the rotated, shifted target plane."""
+        g = gamma_urad * _URAD
+        c, s = math.cos(g), math.sin(g)
+        out = []
+        for px, py, nx, ny, qx, qy in self._rays:
+            n2x, n2y = c * nx - s * ny, s * nx + c * ny  # target normal, rotated
+            p2x, p2y = c * px - s * py + x_um - qx, s * px + c * py + y_um - qy
+            out.append((n2x * p2x + n2y * p2y) / (n2x * nx + n2y * ny))
+        return (out[0], out[1], out[2])
 
     def probes_from_pose(self, pose: Pose) -> Triple:
         """Exact gaps (µm) at ``pose``: probe ray against the rotated, shifted target plane."""
-        g = pose.gamma_urad * _URAD
-        c, s = math.cos(g), math.sin(g)
-        out = []
-        for (px, py), (nx, ny), g0 in zip(self.points_mm, self.normals, self.gaps_um, strict=True):
-            p = (px * _UM_PER_MM, py * _UM_PER_MM)
-            q = (p[0] - g0 * nx, p[1] - g0 * ny)  # the probe face, fixed in the world
-            p2 = (c * p[0] - s * p[1] + pose.x_um, s * p[0] + c * p[1] + pose.y_um)
-            n2 = (c * nx - s * ny, s * nx + c * ny)
-            out.append(
-                (n2[0] * (p2[0] - q[0]) + n2[1] * (p2[1] - q[1])) / (n2[0] * nx + n2[1] * ny)
-            )
-        return (out[0], out[1], out[2])
+        return self._gaps(pose[0], pose[1], pose[2])
 
     def pose_from_probes(self, probe_um: Triple) -> Pose:
-        """The pose whose exact gaps are ``probe_um``: Newton from the linear solution."""
-        a_inv = self._inverse_map
-        d = np.asarray(probe_um, dtype=np.float64)
-        if d.shape != (3,) or not np.all(np.isfinite(d)):
+        """The pose whose exact gaps are ``probe_um``: quasi-Newton from the linear solution
+        (the rest Jacobian is exact to ~γ, so each step gains ~1e-3), in scalar floats."""
+        if len(probe_um) != 3:
             raise ValueError("require three finite probe readings (µm)")
-        v = a_inv @ (d - np.asarray(self.gaps_um))
-        for _ in range(_NEWTON_STEPS):  # the Jacobian at rest is exact enough for quasi-Newton
-            r = np.asarray(self.probes_from_pose(Pose(*map(float, v)))) - d
-            v = v - a_inv @ r
-        return Pose(float(v[0]), float(v[1]), float(v[2]))
+        d0, d1, d2 = (float(v) for v in probe_um)
+        if not (math.isfinite(d0) and math.isfinite(d1) and math.isfinite(d2)):
+            raise ValueError("require three finite probe readings (µm)")
+        g = self.gaps_um
+        x, y, gam = self._solve_linear(d0 - g[0], d1 - g[1], d2 - g[2])
+        for _ in range(_NEWTON_STEPS):
+            e0, e1, e2 = self._gaps(x, y, gam)
+            dx, dy, dg = self._solve_linear(e0 - d0, e1 - d1, e2 - d2)
+            x, y, gam = x - dx, y - dy, gam - dg
+            if abs(dx) < _CONVERGED_UM and abs(dy) < _CONVERGED_UM and abs(dg) < _CONVERGED_UM:
+                break
+        return Pose(x, y, gam)
 
 
 @dataclass(frozen=True)
@@ -122,9 +149,15 @@ class ProbeErrors:
 
     def read(self, geometry: ProbeGeometry, pose: Pose, rng: np.random.Generator) -> Triple:
         """Raw gaps (µm) a real probe set reports at the true ``pose``."""
-        exact = np.asarray(geometry.probes_from_pose(pose))
-        g0 = np.asarray(geometry.gaps_um)
-        common = self.common_noise_um * rng.standard_normal()
-        noise = np.asarray(self.noise_um) * rng.standard_normal(3) + np.array([0, common, common])
-        d = g0 + (1.0 + np.asarray(self.scale_error)) * (exact - g0) + self.offset_um + noise
-        return (float(d[0]), float(d[1]), float(d[2]))
+        e = geometry.probes_from_pose(pose)
+        g0 = geometry.gaps_um
+        # One draw of four: the shared noise first, then each probe's (the order of
+        # rng.standard_normal() then rng.standard_normal(3)).
+        z = rng.standard_normal(4).tolist()
+        common = self.common_noise_um * z[0]
+        n, k, off = self.noise_um, self.scale_error, self.offset_um
+        return (
+            g0[0] + (1.0 + k[0]) * (e[0] - g0[0]) + off[0] + n[0] * z[1],
+            g0[1] + (1.0 + k[1]) * (e[1] - g0[1]) + off[1] + (n[1] * z[2] + common),
+            g0[2] + (1.0 + k[2]) * (e[2] - g0[2]) + off[2] + (n[2] * z[3] + common),
+        )
