@@ -29,7 +29,7 @@ One update at the outer rate, per DOF (x µm, y µm, γ µrad):
 from __future__ import annotations
 
 import math
-from collections.abc import MutableSequence, Sequence
+from collections.abc import Callable, MutableSequence, Sequence
 from typing import TypeAlias
 
 import numpy as np
@@ -74,6 +74,20 @@ O_ONT = 9  # 3: on target (1.0 / 0.0)
 O_SAT = 12  # 3: target clipped at the stroke
 O_CORR = 15  # 3: correction c
 N_OUT = 18
+
+# ``control_law_step`` compiled by ``sim.plant.kernel`` with scalar readings, registered
+# there at import (``use_compiled``): (state, config, out, g0, g1, g2, has_sensor, p0, p1,
+# p2, dt_s), all vectors float64 arrays. None until then, and in a process that never
+# loads the simulator (a hardware stage process), which runs the interpreted function.
+CompiledStep: TypeAlias = Callable[..., None]
+compiled_step: CompiledStep | None = None
+
+
+def use_compiled(step: CompiledStep | None) -> None:
+    """Register (or, with None, withdraw) the compiled form of ``control_law_step``."""
+    global compiled_step
+    compiled_step = step
+
 
 VAR_UNKNOWN = 1e6  # variance of an estimate with no reading yet (µm², µrad²)
 _SAT_UM = 1e-9  # clipping by less is rounding at a limit one asked for
@@ -144,7 +158,7 @@ def control_law_step(
         out[O_SAT + i] = 1.0 if abs(target - raw) > _SAT_UM else 0.0
 
 
-def reference_state(st: Sequence[float], i: int) -> tuple[float, float, float]:
+def reference_state(st: Vector, i: int) -> tuple[float, float, float]:
     """Position, velocity and acceleration of DOF i's shaped reference now."""
     s = min(st[S_TAU], st[S_T])
     a0, v0, p0 = st[S_A0 + i], st[S_V0 + i], st[S_P0 + i]
@@ -166,7 +180,7 @@ def move_duration_s(
 
 
 def plan_move(
-    st: MutableSequence[float], goal: Sequence[float], duration_s: float, offset: Sequence[float]
+    st: MutableVector, goal: Sequence[float], duration_s: float, offset: Sequence[float]
 ) -> None:
     """Start a move to ``goal`` over duration_s from the present reference plus ``offset``
     (which the caller takes out of the correction, so the command does not jump).

@@ -80,13 +80,16 @@ class Controller:
     """Shaped feed-forward through J⁻¹ plus the model-error outer loop; see the module.
 
     ``state`` is the control law's state vector (``sim.control_law.S_*``); a compiled
-    runner may take it and hand it back with ``load_state``.
+    runner may take it and hand it back with ``load_state``. It is a list while the law
+    runs interpreted and becomes a float64 array at the first update once the compiled
+    law is registered (``sim.control_law.use_compiled``, done by loading the simulator).
     """
 
     def __init__(self, config: ControllerConfig | None = None) -> None:
         self.config = config if config is not None else ControllerConfig()
         self.kinematics = LinearKinematics(self.config.jacobian)
         self.law_config: tuple[float, ...] = self.config.law_vector()
+        self._law_array = np.array(self.law_config)
         self.mode: LoopMode = "open"
         self.reset()
 
@@ -94,8 +97,9 @@ class Controller:
         """Back to the rest setpoint, open loop, estimate and timers cleared."""
         self.mode = "open"
         self.setpoint = Pose(0.0, 0.0, 0.0)
-        self.state: list[float] = law.initial_state(self.setpoint)
+        self.state: law.MutableVector = law.initial_state(self.setpoint)
         self._out: list[float] = [0.0] * law.N_OUT
+        self._out_array = np.zeros(law.N_OUT)
 
     def configure(self, config: ControllerConfig) -> None:
         """New parameters at run time; the move in progress, mode and estimate carry on.
@@ -108,6 +112,7 @@ class Controller:
         self.config = config
         self.kinematics = LinearKinematics(config.jacobian)
         self.law_config = config.law_vector()
+        self._law_array = np.array(self.law_config)
 
     def load_state(self, state: Sequence[float]) -> None:
         """Take back a state vector advanced elsewhere (the compiled kernel)."""
@@ -119,17 +124,17 @@ class Controller:
     def correction(self) -> Pose:
         """The outer loop's present adjustment of the desired pose."""
         c = self.state[law.S_CORR : law.S_CORR + 3]
-        return Pose(c[0], c[1], c[2])
+        return Pose(float(c[0]), float(c[1]), float(c[2]))
 
     @property
     def reference(self) -> Pose:
         """The shaped setpoint now (where the move has got to)."""
-        return Pose(*(law.reference_state(self.state, i)[0] for i in range(3)))
+        return Pose(*(float(law.reference_state(self.state, i)[0]) for i in range(3)))
 
     @property
     def moving(self) -> bool:
         """True while the shaped reference has not reached the setpoint."""
-        return self.state[law.S_TAU] < self.state[law.S_T] - 1e-12
+        return bool(self.state[law.S_TAU] < self.state[law.S_T] - 1e-12)
 
     def set_mode(self, mode: LoopMode) -> None:
         """Open or close the end-effector loop; the command does not jump either way (the
@@ -179,13 +184,20 @@ class Controller:
         self, strain_um: Sequence[float], sensor_pose: Pose | None, dt_s: float
     ) -> ControllerOutput:
         """One outer-loop step: actuator targets and on-target flags for dt_s (s)."""
-        out = self._out
-        if sensor_pose is None:
-            law.control_law_step(self.state, self.law_config, strain_um, _ZERO, False, dt_s, out)
+        fast = law.compiled_step
+        if fast is not None:
+            st = self.state
+            if not isinstance(st, np.ndarray):  # once after a reset or load_state
+                st = self.state = np.array(st, dtype=np.float64)
+            g, p = strain_um, sensor_pose if sensor_pose is not None else _ZERO
+            fast(st, self._law_array, self._out_array, float(g[0]), float(g[1]), float(g[2]),
+                 sensor_pose is not None, float(p[0]), float(p[1]), float(p[2]), dt_s)  # fmt: skip
+            out = self._out_array.tolist()
         else:
-            law.control_law_step(
-                self.state, self.law_config, strain_um, sensor_pose, True, dt_s, out
-            )
+            out = self._out
+            has = sensor_pose is not None
+            pose = sensor_pose if sensor_pose is not None else _ZERO
+            law.control_law_step(self.state, self.law_config, strain_um, pose, has, dt_s, out)
         ont = (out[9] > 0.5, out[10] > 0.5, out[11] > 0.5)
         return ControllerOutput(
             (out[0], out[1], out[2]),

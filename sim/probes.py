@@ -24,7 +24,7 @@ Triple = tuple[float, float, float]
 _URAD = 1e-6
 _UM_PER_MM = 1e3
 _NEWTON_STEPS = 6  # at most; each quasi-Newton step gains a factor ~γ (1e-3)
-_CONVERGED_UM = 1e-10  # a step this small leaves an error ~γ times smaller: 1e-13 µm
+_CONVERGED_UM = 1e-9  # a step this small leaves an error ~γ (1e-3) times smaller: 1e-12 µm
 
 
 def _default_points_mm() -> tuple[tuple[float, float], ...]:

@@ -259,6 +259,36 @@ def _make_loop_run(law_digest: str) -> Callable[..., None]:
 _loop_run_scalar = _make_loop_run(_LAW_DIGEST)
 
 
+def _make_law_update(law_digest: str) -> Callable[..., None]:
+    def _law_update(
+        st: FloatArray,
+        cfg: FloatArray,
+        out: FloatArray,
+        g0: float,
+        g1: float,
+        g2: float,
+        has_sensor: bool,
+        p0: float,
+        p1: float,
+        p2: float,
+        dt: float,
+    ) -> None:
+        """``control_law_step`` with the readings as scalars: ``Controller.update``'s
+        compiled path (floats unbox in nanoseconds, a tuple into an array in a µs)."""
+        if len(law_digest) == 0:  # never: the digest is here for numba's cache key
+            return
+        strain = np.empty(3)
+        sensor = np.empty(3)
+        strain[0], strain[1], strain[2] = g0, g1, g2
+        sensor[0], sensor[1], sensor[2] = p0, p1, p2
+        _law_step(st, cfg, strain, sensor, has_sensor, dt, out)
+
+    return _law_update
+
+
+_law_update = _make_law_update(_LAW_DIGEST)
+
+
 def _servo_run_scalar(
     n_steps: int,
     targets_um: FloatArray,
@@ -330,6 +360,7 @@ _SCALAR = (
     "_fill_normal",
     "_law_step",
     "_loop_run_scalar",
+    "_law_update",
 )
 # Called from Python, or the plant's part of the fused loop (which keeps its fastmath
 # there as a call of its own): compiled as functions of their own and inlined nowhere.
@@ -340,8 +371,9 @@ _ENTRY_POINTS = (
     "_advance_packed",
     "_fill_normal",
     "_loop_run_scalar",
+    "_law_update",
 )
-_EXACT = ("_law_step", "_loop_run_scalar", "_fill_normal")
+_EXACT = ("_law_step", "_loop_run_scalar", "_fill_normal", "_law_update")
 COMPILED = _compile()
 servo_steps: Callable[..., None] = globals()["_servo_steps"]
 servo_run = _servo_run_scalar
@@ -351,3 +383,6 @@ fill_normal: Callable[..., None] = globals()["_fill_normal"]
 loop_run: Callable[..., None] = globals()["_loop_run_scalar"]
 # The control law as compiled into ``loop_run`` (tests hold it to the interpreted one).
 law_step: Callable[..., None] = globals()["_law_step"]
+law_update: Callable[..., None] = globals()["_law_update"]
+if COMPILED:  # Controller.update runs the compiled law from now on, in this process
+    control_law.use_compiled(law_update)
