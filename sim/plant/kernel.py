@@ -7,9 +7,10 @@ The plant crosses the boundary as two flat float64 vectors, its state (offsets `
 unboxes each array argument of a call from Python for ~60 ns and each ``reshape`` costs
 ~30 ns, which at 1 kHz ticks is most of the budget. ``advance_packed`` (one outer tick of
 the plant, readings included), ``loop_run`` (``sim.control_law`` and the plant fused, for
-``sim.plant.fused``) and ``readings_packed`` are the entry points, compiled with
-``cache=True`` when numba is importable, else plain Python. The noise comes in as unit
-normal draws made ahead (``fill_normal``, the values numpy's generator gives). The numpy
+``sim.plant.fused``) and ``readings_packed`` are the entry points, compiled ahead of
+time (``sim.plant.aot``: a small extension, no numba import at run time) or else by
+numba's JIT (``cache=True``), else plain Python. The noise comes in as unit normal
+draws that numpy's generators make ahead (``stage.NoiseStream``). The numpy
 references are ``sim.plant.reference.servo_run_reference`` (through ``servo_run``) and
 ``sim.plant.mechanics.pose_from_lever``; tests hold each pair together.
 
@@ -205,13 +206,6 @@ def _advance_packed(
     _readings_packed(s, c, out)
 
 
-def _fill_normal(rng: np.random.Generator, out: FloatArray) -> None:
-    """Unit normal draws into out: the values ``rng.standard_normal`` gives, at a third of
-    numpy's cost each (numba runs numpy's ziggurat on the same bit generator)."""
-    for i in range(out.shape[0]):
-        out[i] = rng.standard_normal()
-
-
 # --- the closed loop: the control law (``sim.control_law``, compiled here) and the plant ---
 _law_step = control_law.control_law_step
 # numba caches a function by its own file and bytecode only: the fused loop inlines the
@@ -324,7 +318,40 @@ def _servo_run_scalar(
     play[...] = s[PLAY:].reshape(play.shape)
 
 
-def _compile() -> bool:
+_V = "float64[::1]"
+# The entry points called from Python and their types, for the ahead-of-time compiler.
+SIGNATURES = {
+    "_servo_steps": f"void(int64, {_V}, {_V}, {_V}, int64)",
+    "_readings_packed": f"void({_V}, {_V}, {_V})",
+    "_advance_packed": f"void(int64, {_V}, {_V}, {_V}, int64, {_V}, int64, {_V})",
+    "_loop_run_scalar": (
+        f"void(int64, int64, float64, UniTuple({_V}, 3), {_V}, {_V},"
+        f" Tuple(({_V}, int64, {_V}, int64)))"
+    ),
+    "_law_update": (
+        f"void({_V}, {_V}, {_V}, float64, float64, float64, boolean,"
+        " float64, float64, float64, float64)"
+    ),
+    "_law_step": f"void({_V}, {_V}, {_V}, {_V}, boolean, float64, {_V})",
+}
+
+
+def _compile() -> str:
+    """Bind the entry points to compiled code: the ahead-of-time extension when it can
+    be had (``sim.plant.aot``: no numba import at run time), else numba's JIT. Returns
+    "aot", "jit" or "" (plain Python: no numba)."""
+    from sim.plant import aot
+
+    ext = aot.load()
+    if ext is not None:
+        g = globals()
+        for name in SIGNATURES:
+            g[name] = getattr(ext, name)
+        return "aot"
+    return "jit" if _jit() else ""
+
+
+def _jit() -> bool:
     """Replace the scalar functions by their numba versions, callees first, in place:
     callers resolve these module globals when they are first compiled."""
     try:
@@ -338,8 +365,7 @@ def _compile() -> bool:
         # compiled functions marshals every array argument.
         inline: Literal["never", "always"] = "never" if name in _ENTRY_POINTS else "always"
         # The plant's arithmetic may be reassociated (2x faster, differences at 1e-16);
-        # the control law must not, so that the compiled law equals the interpreted one,
-        # and neither may the normal draws, so that they equal numpy's.
+        # the control law must not, so that the compiled law equals the interpreted one.
         fast = name not in _EXACT
         try:
             g[name] = numba.njit(cache=cache, nogil=True, inline=inline, fastmath=fast)(g[name])
@@ -357,7 +383,6 @@ _SCALAR = (
     "_true_pose",
     "_readings_packed",
     "_advance_packed",
-    "_fill_normal",
     "_law_step",
     "_loop_run_scalar",
     "_law_update",
@@ -369,17 +394,16 @@ _ENTRY_POINTS = (
     "_true_pose",
     "_readings_packed",
     "_advance_packed",
-    "_fill_normal",
     "_loop_run_scalar",
     "_law_update",
 )
-_EXACT = ("_law_step", "_loop_run_scalar", "_fill_normal", "_law_update")
-COMPILED = _compile()
+_EXACT = ("_law_step", "_loop_run_scalar", "_law_update")
+BACKEND = _compile()
+COMPILED = BACKEND != ""
 servo_steps: Callable[..., None] = globals()["_servo_steps"]
 servo_run = _servo_run_scalar
 readings_packed: Callable[..., None] = globals()["_readings_packed"]
 advance_packed: Callable[..., None] = globals()["_advance_packed"]
-fill_normal: Callable[..., None] = globals()["_fill_normal"]
 loop_run: Callable[..., None] = globals()["_loop_run_scalar"]
 # The control law as compiled into ``loop_run`` (tests hold it to the interpreted one).
 law_step: Callable[..., None] = globals()["_law_step"]

@@ -104,7 +104,7 @@ class NoiseStream:
             left = self._buf[pos:]
             buf = np.empty(max(self._block, n))
             buf[: left.shape[0]] = left
-            kernel.fill_normal(self._rng, buf[left.shape[0] :])
+            self._rng.standard_normal(out=buf[left.shape[0] :])
             self._buf, pos = buf, 0
         self._pos = pos + n
         return self._buf, pos
