@@ -112,17 +112,18 @@ def build(out_dir: Path) -> Path:
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # numba.pycc is pending deprecation
-        from numba.pycc import CC
+        from numba.pycc import CC  # type: ignore[attr-defined]
 
     name = module_name()
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
-        cc = CC(name)
+        cc = CC(name)  # type: ignore[no-untyped-call]
         cc.output_dir = tmp
         cc.verbose = False
         for fn_name, signature in kernel.SIGNATURES.items():
             fn = getattr(kernel, fn_name)
-            cc.export(fn_name, signature)(getattr(fn, "py_func", fn))
+            export = cc.export(fn_name, signature)  # type: ignore[no-untyped-call]
+            export(getattr(fn, "py_func", fn))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             cc.compile()
