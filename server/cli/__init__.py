@@ -40,13 +40,22 @@ def _load(module_name: str) -> Command | None:
         raise
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _modules_for(argv: Sequence[str] | None) -> tuple[str, ...]:
+    """Only the named command's module when argv names one (``server.cli.<NAME>``): the
+    web server's imports alone cost an experiment run ~0.3 s. Else all, for --help."""
+    args = sys.argv[1:] if argv is None else argv
+    first = next((a for a in args if not a.startswith("-")), None)
+    named = tuple(m for m in COMMAND_MODULES if m.rsplit(".", 1)[-1] == first)
+    return named or COMMAND_MODULES
+
+
+def build_parser(modules: Sequence[str] = COMMAND_MODULES) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="microstage", description="Console of the 3RRR compliant micromotion stage."
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="log at DEBUG level")
     sub = parser.add_subparsers(dest="command", required=True)
-    for name in COMMAND_MODULES:
+    for name in modules:
         cmd = _load(name)
         if cmd is None:
             continue
@@ -57,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = build_parser(_modules_for(argv)).parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",

@@ -19,7 +19,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import NDArray
 
 from sim import geometry
@@ -82,19 +81,55 @@ def _mass_matrix(p: PlantParams, pose_per_lever: FloatArray) -> FloatArray:
     return np.asarray(0.5 * (m + m.T), dtype=np.float64)
 
 
+def _modes(k: FloatArray, m: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Generalised eigenproblem K φ = ω² M φ (symmetric, M > 0): ω² ascending and the
+    mass-normalised modes Φ (Φᵀ M Φ = I), through M = L Lᵀ and the symmetric L⁻¹ K L⁻ᵀ.
+
+    numpy, not scipy: importing scipy.linalg costs a CLI run ~0.2 s, the stage needs
+    nothing else from it."""
+    chol = np.linalg.cholesky(m)
+    inv = np.linalg.inv(chol)
+    a = inv @ k @ inv.T
+    w2, y = np.linalg.eigh(0.5 * (a + a.T))
+    return np.asarray(w2, dtype=np.float64), np.asarray(inv.T @ y, dtype=np.float64)
+
+
+def _expm(a: FloatArray) -> FloatArray:
+    """Matrix exponential by scaling and squaring: Taylor to degree 18 of a/2^s with
+    ‖a/2^s‖₁ ≤ ½ (truncation below 1e-22), then squared s times. The caller scales the
+    state so that the entries weigh alike (``_zoh``)."""
+    norm = float(np.max(np.sum(np.abs(a), axis=0)))
+    s = max(0, int(np.ceil(np.log2(norm / 0.5)))) if norm > 0 else 0
+    b = a / 2.0**s
+    term = np.eye(a.shape[0])
+    e = term.copy()
+    for k in range(1, 19):
+        term = term @ b / k
+        e = e + term
+    for _ in range(s):
+        e = e @ e
+    return np.asarray(e, dtype=np.float64)
+
+
 def _modal_damping(m: FloatArray, k: FloatArray, zeta: float) -> FloatArray:
     """C = M Φ diag(2ζω) Φᵀ M with mass-normalised modes Φ: every mode damped by ζ."""
-    w2, phi = scipy.linalg.eigh(k, m)
+    w2, phi = _modes(k, m)
     mphi = m @ phi
     return np.asarray(mphi @ np.diag(2.0 * zeta * np.sqrt(w2)) @ mphi.T, dtype=np.float64)
 
 
 def _zoh(a: FloatArray, b: FloatArray, dt_s: float) -> tuple[FloatArray, FloatArray]:
-    """Exact discretisation with the input held over dt_s: expm of the augmented matrix."""
+    """Exact discretisation with the input held over dt_s: exp of the augmented matrix.
+
+    The state (q, q̇) is scaled to (q, q̇/ω) with ω the fastest mode, so that the matrix
+    is balanced and the exponential accurate to rounding in every entry."""
     n, m = b.shape
+    half = n // 2
+    omega = float(np.sqrt(np.max(np.abs(np.linalg.eigvals(a[half:, :half])))))
+    d = np.concatenate([np.ones(half), np.full(n - half, max(omega, 1.0)), np.ones(m)])
     aug = np.zeros((n + m, n + m))
     aug[:n, :n], aug[:n, n:] = a, b
-    e = scipy.linalg.expm(aug * dt_s)
+    e = _expm(aug * dt_s / d[:, None] * d[None, :]) * d[:, None] / d[None, :]
     return e[:n, :n], e[:n, n:]
 
 
@@ -131,7 +166,7 @@ def build_mechanism(p: PlantParams) -> Mechanism:
 
 def modal_frequencies_hz(mech: Mechanism) -> FloatArray:
     """Undamped natural frequencies (Hz), ascending: √eig(M⁻¹(K + k_s I)) / 2π."""
-    w2 = scipy.linalg.eigh(mech.stiffness_n_per_m, mech.mass_kg, eigvals_only=True)
+    w2 = _modes(mech.stiffness_n_per_m, mech.mass_kg)[0]
     return np.asarray(np.sqrt(w2) / (2.0 * np.pi), dtype=np.float64)
 
 
