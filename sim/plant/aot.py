@@ -1,14 +1,15 @@
 """The plant kernel compiled ahead of time: a Python extension that loads without numba.
 
 ``sim.plant.kernel`` is compiled by numba either just in time (``numba.njit``, cached) or
-ahead of time (``numba.pycc``) into an extension module in the numba cache directory.
-A warm just-in-time cache still costs a process ~0.4 s of CPU before its first tick
-(importing numba, building its CPU target, loading each cached function), which is
-most of a 200-point ``random-points`` run; the extension imports in milliseconds and
-needs only numpy. Both are compiled from the same Python functions in ``kernel``.
+ahead of time (``numba.pycc``) into an extension module in the numba cache directory,
+for the host CPU as numba's JIT does. A warm just-in-time cache still costs a process
+~0.4 s of CPU before its first tick (importing numba, building its CPU target, loading
+each cached function), which is most of a 200-point ``random-points`` run; the
+extension imports in milliseconds and needs only numpy. Both compile the same Python
+functions of ``kernel``.
 
 The extension's name carries a digest of everything its code depends on (the kernel and
-control-law sources, numba, numpy and Python versions), so a stale one is never loaded.
+control-law sources, numba, numpy and Python versions, the CPU), so a stale one is never loaded.
 When it is missing, ``load`` builds it once in a subprocess (``python -m sim.plant.aot``,
 about as long as numba's first compile) and returns None if that fails: no compiler, no
 writable directory, ``MICROSTAGE_KERNEL=jit``; the kernel then uses numba's JIT.
@@ -49,6 +50,20 @@ def _numba_stamp() -> bytes:
     return (Path(spec.origin).parent / "_version.py").read_bytes()
 
 
+def _cpu_stamp() -> bytes:
+    """The host CPU's model and features (the extension is compiled for this CPU)."""
+    try:
+        with open("/proc/cpuinfo", "rb") as f:
+            info = f.read(1 << 16)
+    except OSError:
+        import platform
+
+        return platform.processor().encode()
+    keep = (b"model name", b"flags")
+    lines = {line.split(b":")[0].strip(): line for line in info.splitlines() if b":" in line}
+    return b"\n".join(lines.get(k, b"") for k in keep)
+
+
 def module_name() -> str:
     """The extension's module name for the present sources and toolchain."""
     import numpy
@@ -57,6 +72,7 @@ def module_name() -> str:
     for path in _SOURCES:
         h.update(path.read_bytes())
     h.update(_numba_stamp())
+    h.update(_cpu_stamp())
     h.update(f"{numpy.__version__} {sys.version} {sysconfig.get_platform()}".encode())
     return "plant_kernel_" + h.hexdigest()[:16]
 
@@ -120,6 +136,7 @@ def build(out_dir: Path) -> Path:
         cc = CC(name)  # type: ignore[no-untyped-call]
         cc.output_dir = tmp
         cc.verbose = False
+        cc.target_cpu = "host"  # as numba's JIT: 20 % faster than a generic x86-64 build
         for fn_name, signature in kernel.SIGNATURES.items():
             fn = getattr(kernel, fn_name)
             export = cc.export(fn_name, signature)  # type: ignore[no-untyped-call]

@@ -9,8 +9,9 @@ unboxes each array argument of a call from Python for ~60 ns and each ``reshape`
 the plant, readings included), ``loop_run`` (``sim.control_law`` and the plant fused, for
 ``sim.plant.fused``) and ``readings_packed`` are the entry points, compiled ahead of
 time (``sim.plant.aot``: a small extension, no numba import at run time) or else by
-numba's JIT (``cache=True``), else plain Python. The noise comes in as unit normal
-draws that numpy's generators make ahead (``stage.NoiseStream``). The numpy
+numba's JIT (``cache=True``), else plain Python. The noise is drawn inside: two
+SplitMix64 streams (gauges, probes; their states in a uint64 vector the stage owns) and
+a 256-layer ziggurat for the normal deviates, ~4 ns a draw. The numpy
 references are ``sim.plant.reference.servo_run_reference`` (through ``servo_run``) and
 ``sim.plant.mechanics.pose_from_lever``; tests hold each pair together.
 
@@ -30,11 +31,13 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
+from numpy.typing import NDArray
 
 from sim import control_law
 from sim.types import FloatArray
@@ -76,10 +79,104 @@ SCRATCH = 33  # 9: free extensions u and the next mechanism state, inside a call
 PLAY = 42  # 3 x n_ops play operator outputs, row per actuator
 AD, BD, SKEW, JG, HESS, TINV = 0, 36, 54, 63, 72, 99  # constants: 6x6, 6x3, 3x3, 3x3, 3x3x3, 3x3
 KAPPA, SPAN, SENSOR_UM, STRAIN_UM, NOPS = 108, 109, 110, 113, 114  # scalars, 3 probe sigmas
-PARS_AT = 115  # len(PARS) scalars, then the n_ops play thresholds (V)
+ZIG_K, ZIG_W, ZIG_F = 115, 371, 627  # 256 each: the ziggurat's tables (``ziggurat_tables``)
+PARS_AT = 883  # len(PARS) scalars, then the n_ops play thresholds (V)
 THRESH = PARS_AT + len(PARS)
 # readings vector: true pose, true tip, probe pose (true + noise), gauge, volts, servo on
 R_TRUE, R_TIP, R_SENSOR, R_GAUGE, R_VOLTS, R_SERVO, N_READ = 0, 3, 6, 9, 12, 15, 18
+
+
+# --- the noise: SplitMix64 (Steele, Lea & Flood 2014) and the ziggurat (Marsaglia & Tsang
+# 2000, 256 layers, 52-bit mantissa as in numpy); rng[0] is the gauges' stream, rng[1] the
+# probes'. uint64 arithmetic wraps, as SplitMix64 needs; constants typed so numba keeps it.
+STRAIN_STREAM, PROBE_STREAM = 0, 1
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_MIX1, _MIX2 = np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)
+_U1, _U11 = np.uint64(1), np.uint64(11)
+_U27, _U30, _U31 = np.uint64(27), np.uint64(30), np.uint64(31)
+_LOW52 = (1 << 52) - 1
+_ZIG_R = 3.6541528853610088  # right edge of the base layer
+_ZIG_V = 4.92867323399e-3  # area of each layer
+_TWO_M53 = 2.0**-53
+
+
+def ziggurat_tables() -> FloatArray:
+    """k (acceptance bounds, integers below 2^52), w (widths per unit) and f (densities)
+    of the 256 layers, concatenated: Marsaglia & Tsang's construction."""
+    m = 2.0**52
+    k, w, f = np.zeros(256), np.zeros(256), np.zeros(256)
+    de = te = _ZIG_R
+    q = _ZIG_V / math.exp(-0.5 * de * de)
+    k[0], k[1] = math.floor(de / q * m), 0.0
+    w[0], w[255] = q / m, de / m
+    f[0], f[255] = 1.0, math.exp(-0.5 * de * de)
+    for i in range(254, 0, -1):
+        de = math.sqrt(-2.0 * math.log(_ZIG_V / de + math.exp(-0.5 * de * de)))
+        k[i + 1] = math.floor(de / te * m)
+        te = de
+        f[i], w[i] = math.exp(-0.5 * de * de), de / m
+    return np.concatenate([k, w, f])
+
+
+def _mix(z: np.uint64) -> np.uint64:
+    """SplitMix64's output function of a state."""
+    z = (z ^ (z >> _U30)) * _MIX1
+    z = (z ^ (z >> _U27)) * _MIX2
+    return z ^ (z >> _U31)
+
+
+def _next_u64(rng: NDArray[np.uint64], i: int) -> np.uint64:
+    z: np.uint64 = rng[i] + _GOLDEN
+    rng[i] = z
+    return _mix(z)
+
+
+def _unit(u: np.uint64) -> float:
+    """Uniform on [0, 1) from the top 53 bits."""
+    return float(np.int64(u >> _U11)) * _TWO_M53
+
+
+def _uniform(rng: NDArray[np.uint64], i: int) -> float:
+    return _unit(_next_u64(rng, i))
+
+
+def _normal(rng: NDArray[np.uint64], i: int, c: FloatArray) -> float:
+    """One standard normal deviate from stream i (the ziggurat, tables in c).
+
+    The draw's top 63 bits as an int64 (numba's uint64 arithmetic and conversions run
+    eight times slower): layer in bits 0-7, sign in bit 8, a 52-bit position above. One
+    exit and a done flag, no return inside the loops: that shape compiles to ~3 ns a
+    draw, the same logic with early returns to ~25 ns."""
+    out = 0.0
+    done = False
+    while not done:
+        b = np.int64(_next_u64(rng, i) >> _U1)
+        idx = b & 0xFF
+        rabs = (b >> 9) & _LOW52
+        x: float = rabs * c[ZIG_W + idx]
+        if (b >> 8) & 1:
+            x = -x
+        if rabs < c[ZIG_K + idx]:  # inside the layer's rectangle: 99 % of draws
+            out, done = x, True
+        elif idx == 0:  # the tail beyond r, by Marsaglia's exponential method
+            xx = 0.0
+            while True:
+                xx = -math.log1p(-_uniform(rng, i)) / _ZIG_R
+                yy = -math.log1p(-_uniform(rng, i))
+                if yy + yy > xx * xx:
+                    break
+            out, done = (-(_ZIG_R + xx) if x < 0.0 else _ZIG_R + xx), True
+        else:  # the wedge: accept under the density
+            f0 = c[ZIG_F + idx]
+            if (c[ZIG_F + idx - 1] - f0) * _uniform(rng, i) + f0 < math.exp(-0.5 * x * x):
+                out, done = x, True
+    return out
+
+
+def _probe_noise(s: FloatArray, c: FloatArray, rng: NDArray[np.uint64]) -> None:
+    """A new noise of the probes' pose reading, c[SENSOR_UM + i] · N(0, 1)."""
+    for i in range(3):
+        s[PROBE_NOISE + i] = c[SENSOR_UM + i] * _normal(rng, PROBE_STREAM, c)
 
 
 def _tip_free(s: FloatArray, c: FloatArray) -> None:
@@ -93,11 +190,13 @@ def _tip_free(s: FloatArray, c: FloatArray) -> None:
         s[SCRATCH + i] = d * (w_lin * s[VOLTS + i] + w_play * acc / n_ops)
 
 
-def _servo_steps(n_steps: int, s: FloatArray, c: FloatArray, noise: FloatArray, pos: int) -> None:
+def _servo_steps(
+    n_steps: int, s: FloatArray, c: FloatArray, rng: NDArray[np.uint64], noise: FloatArray
+) -> None:
     """Advance the packed plant n_steps servo periods in place (steps 1-5 above).
 
-    The gauge noise of step k, actuator i is c[STRAIN_UM] · noise[pos + 3k + i] (unit
-    normal draws, in the order the stage's strain stream gives them).
+    The gauge noise of step k, actuator i is c[STRAIN_UM] times a unit normal draw from
+    the gauges' stream, or noise[3k + i] when ``noise`` is given (the tests' reference).
 
     One function on purpose (longer than the house's 40 lines): split into per-actuator
     helpers, numba ran it at half the speed.
@@ -110,12 +209,14 @@ def _servo_steps(n_steps: int, s: FloatArray, c: FloatArray, noise: FloatArray, 
     sigma = c[STRAIN_UM]
     n_ops = int(c[NOPS])
     u, nxt = SCRATCH, SCRATCH + 3
+    given = noise.shape[0] > 0
     _tip_free(s, c)
     for k in range(n_steps):
         for i in range(3):
             tip = a * s[u + i] + b * s[X + i]  # 1. gauge sample
             r = (tip - l0) / span
-            g = tip + c[p + 10 + i] * span * (r * r - 0.75 * r) + sigma * noise[pos + 3 * k + i]
+            z = noise[3 * k + i] if given else _normal(rng, STRAIN_STREAM, c)
+            g = tip + c[p + 10 + i] * span * (r * r - 0.75 * r) + sigma * z
             s[GAUGE + i] = g
             if s[SERVO + i] > 0.5:  # 2. PI servo, conditional integration
                 err = s[TARGETS + i] - g
@@ -188,21 +289,13 @@ def _readings_packed(s: FloatArray, c: FloatArray, out: FloatArray) -> None:
 
 
 def _advance_packed(
-    n_steps: int,
-    s: FloatArray,
-    c: FloatArray,
-    strain: FloatArray,
-    strain_pos: int,
-    probe: FloatArray,
-    probe_pos: int,
-    out: FloatArray,
+    n_steps: int, s: FloatArray, c: FloatArray, rng: NDArray[np.uint64], out: FloatArray
 ) -> None:
     """One outer tick of the plant in one call: n_steps servo periods, then (if any) the
-    probes' new noise c[SENSOR_UM + i] · probe[probe_pos + i], then the readings into out."""
+    probes' new noise, then the readings (``R_*``) into out."""
     if n_steps > 0:
-        _servo_steps(n_steps, s, c, strain, strain_pos)
-        for i in range(3):
-            s[PROBE_NOISE + i] = c[SENSOR_UM + i] * probe[probe_pos + i]
+        _servo_steps(n_steps, s, c, rng, s[0:0])
+        _probe_noise(s, c, rng)
     _readings_packed(s, c, out)
 
 
@@ -222,30 +315,28 @@ def _make_loop_run(law_digest: str) -> Callable[..., None]:
         law: tuple[FloatArray, FloatArray, FloatArray],
         s: FloatArray,
         c: FloatArray,
-        noise: tuple[FloatArray, int, FloatArray, int],
+        rng: NDArray[np.uint64],
     ) -> None:
         """n_ticks outer periods: control law, then ``steps`` servo periods, then the probes
         read the pose. law = (state, config, output) vectors of ``sim.control_law``;
-        s, c the packed plant; noise = (strain draws, first, probe draws, first)."""
+        s, c the packed plant, rng its noise streams."""
         if len(law_digest) == 0:  # never: the digest is here for numba's cache key
             return
         st, cfg, out = law
-        strain, strain_pos, probe, probe_pos = noise
         gauge = s[GAUGE:SERVO]
         sensor = np.empty(3)
         _true_pose(s, c, sensor, 0)
         for i in range(3):
             sensor[i] += s[PROBE_NOISE + i]
-        for k in range(n_ticks):
+        for _tick in range(n_ticks):
             _law_step(st, cfg, gauge, sensor, True, dt, out)
             for i in range(3):
                 s[TARGETS + i] = out[i]
-            _servo_steps(steps, s, c, strain, strain_pos + 3 * steps * k)
+            _servo_steps(steps, s, c, rng, s[0:0])
+            _probe_noise(s, c, rng)
             _true_pose(s, c, sensor, 0)
             for i in range(3):
-                z = c[SENSOR_UM + i] * probe[probe_pos + 3 * k + i]
-                s[PROBE_NOISE + i] = z
-                sensor[i] += z
+                sensor[i] += s[PROBE_NOISE + i]
 
     return _loop_run_scalar
 
@@ -312,22 +403,21 @@ def _servo_run_scalar(
     c[AD:BD], c[BD:SKEW] = ad.ravel(), bd.ravel()
     c[STRAIN_UM], c[NOPS] = 1.0, n_ops
     c[PARS_AT:THRESH], c[THRESH:] = pars, thresholds_v
-    servo_steps(n_steps, s, c, np.ascontiguousarray(noise_um, dtype=np.float64).ravel(), 0)
+    noise = np.ascontiguousarray(noise_um, dtype=np.float64).ravel()
+    servo_steps(n_steps, s, c, np.zeros(2, dtype=np.uint64), noise)
     for at, a in parts:
         a[...] = s[at : at + a.size].reshape(a.shape)
     play[...] = s[PLAY:].reshape(play.shape)
 
 
-_V = "float64[::1]"
+_V, _R = "float64[::1]", "uint64[::1]"
 # The entry points called from Python and their types, for the ahead-of-time compiler.
 SIGNATURES = {
-    "_servo_steps": f"void(int64, {_V}, {_V}, {_V}, int64)",
+    "_servo_steps": f"void(int64, {_V}, {_V}, {_R}, {_V})",
+    "_probe_noise": f"void({_V}, {_V}, {_R})",
     "_readings_packed": f"void({_V}, {_V}, {_V})",
-    "_advance_packed": f"void(int64, {_V}, {_V}, {_V}, int64, {_V}, int64, {_V})",
-    "_loop_run_scalar": (
-        f"void(int64, int64, float64, UniTuple({_V}, 3), {_V}, {_V},"
-        f" Tuple(({_V}, int64, {_V}, int64)))"
-    ),
+    "_advance_packed": f"void(int64, {_V}, {_V}, {_R}, {_V})",
+    "_loop_run_scalar": f"void(int64, int64, float64, UniTuple({_V}, 3), {_V}, {_V}, {_R})",
     "_law_update": (
         f"void({_V}, {_V}, {_V}, float64, float64, float64, boolean,"
         " float64, float64, float64, float64)"
@@ -378,6 +468,12 @@ def _jit() -> bool:
 
 # Callees first: a caller resolves these globals when it is compiled.
 _SCALAR = (
+    "_mix",
+    "_next_u64",
+    "_unit",
+    "_uniform",
+    "_normal",
+    "_probe_noise",
     "_tip_free",
     "_servo_steps",
     "_true_pose",
@@ -390,6 +486,7 @@ _SCALAR = (
 # Called from Python, or the plant's part of the fused loop (which keeps its fastmath
 # there as a call of its own): compiled as functions of their own and inlined nowhere.
 _ENTRY_POINTS = (
+    "_probe_noise",
     "_servo_steps",
     "_true_pose",
     "_readings_packed",
@@ -401,6 +498,7 @@ _EXACT = ("_law_step", "_loop_run_scalar", "_law_update")
 BACKEND = _compile()
 COMPILED = BACKEND != ""
 servo_steps: Callable[..., None] = globals()["_servo_steps"]
+probe_noise: Callable[..., None] = globals()["_probe_noise"]
 servo_run = _servo_run_scalar
 readings_packed: Callable[..., None] = globals()["_readings_packed"]
 advance_packed: Callable[..., None] = globals()["_advance_packed"]

@@ -4,9 +4,9 @@
 dt and returns what the hardware would report (strain gauges, amplifier voltages, the
 eddy-current pose) together with the simulator's truth. Time is virtual: it passes only
 inside ``advance``. Noise comes from two generators spawned from ``seed`` (gauges and
-probes), so a run is reproducible and ``reset`` continues the same streams; each is
-drawn ahead in blocks (``NoiseStream``) that the compiled kernel reads, so a tick crosses
-into compiled code once and allocates nothing.
+probes), so a run is reproducible and ``reset`` continues the same streams; the
+compiled kernel draws them itself (``kernel.ziggurat_tables``), so a tick crosses into
+compiled code once and allocates nothing.
 """
 
 from __future__ import annotations
@@ -84,32 +84,6 @@ def _pack_pars(p: PlantParams, mech: Mechanism, thresholds_v: FloatArray) -> Flo
     return np.array([values[name] for name in kernel.PARS], dtype=np.float64)
 
 
-class NoiseStream:
-    """Unit normal draws of one generator, made ahead in blocks for the compiled kernel.
-
-    ``take(n)`` hands out the next n values as (buffer, first index): the same sequence
-    ``rng.standard_normal`` would give value by value, however the calls split it.
-    """
-
-    def __init__(self, rng: np.random.Generator, block: int = 1 << 15) -> None:
-        self._rng = rng
-        self._block = block
-        self._buf = np.empty(0)
-        self._pos = 0
-
-    def take(self, n: int) -> tuple[FloatArray, int]:
-        """The next n draws: ``buf[pos : pos + n]`` of the returned (buf, pos)."""
-        pos = self._pos
-        if pos + n > self._buf.shape[0]:
-            left = self._buf[pos:]
-            buf = np.empty(max(self._block, n))
-            buf[: left.shape[0]] = left
-            self._rng.standard_normal(out=buf[left.shape[0] :])
-            self._buf, pos = buf, 0
-        self._pos = pos + n
-        return self._buf, pos
-
-
 def _pack_const(
     p: PlantParams, mech: Mechanism, thresholds_v: FloatArray, pars: FloatArray
 ) -> FloatArray:
@@ -127,6 +101,7 @@ def _pack_const(
     const[k.SENSOR_UM : k.SENSOR_UM + 3] = p.sensor_noise
     const[k.STRAIN_UM] = p.strain_noise_um
     const[k.NOPS] = thresholds_v.shape[0]
+    const[k.ZIG_K : k.PARS_AT] = k.ziggurat_tables()
     const[k.PARS_AT : k.THRESH] = pars
     const[k.THRESH :] = thresholds_v
     return const
@@ -169,9 +144,9 @@ class SimulatedStage:
         self.targets = s[k.TARGETS : k.PROBE_NOISE]
         self._sensor_noise = s[k.PROBE_NOISE : k.SCRATCH]  # the present probe reading's noise
         self.play = s[k.PLAY :].reshape(3, n_ops)
-        strain_seq, sensor_seq = np.random.SeedSequence(seed).spawn(2)
-        self._strain = NoiseStream(np.random.Generator(np.random.PCG64(strain_seq)))
-        self._probe = NoiseStream(np.random.Generator(np.random.PCG64(sensor_seq)))
+        # The gauges' and the probes' noise streams (kernel.STRAIN_STREAM, PROBE_STREAM).
+        streams = np.random.SeedSequence(seed).spawn(2)
+        self._rng = np.array([q.generate_state(1, np.uint64)[0] for q in streams])
         self._out = np.zeros(kernel.N_READ)  # scratch for the readings vector
         self.reset()
         self._warm_up()
@@ -179,9 +154,8 @@ class SimulatedStage:
     def _warm_up(self) -> None:
         """Call each compiled kernel once on scratch state, so that loading (or compiling)
         them happens here and not in the first tick of a real-time loop."""
-        state = self._state.copy()
-        buf = np.zeros(3 * self.steps_for(1.0 / self.servo_rate_hz))
-        kernel.advance_packed(1, state, self._const, buf, 0, buf, 0, np.zeros(kernel.N_READ))
+        state, rng = self._state.copy(), self._rng.copy()
+        kernel.advance_packed(1, state, self._const, rng, np.zeros(kernel.N_READ))
         self.readings()
 
     # ----- state -----
@@ -194,8 +168,7 @@ class SimulatedStage:
         self._draw_sensor_noise()
 
     def _draw_sensor_noise(self) -> None:
-        buf, pos = self._probe.take(3)
-        self._sensor_noise[:] = np.asarray(self.params.sensor_noise) * buf[pos : pos + 3]
+        kernel.probe_noise(self._state, self._const, self._rng)
 
     def set_servo(self, on: bool | tuple[bool, bool, bool]) -> None:
         """Servo on (strain-gauge PI) or off (voltage mode) per actuator, without a jump."""
@@ -253,11 +226,7 @@ class SimulatedStage:
         The vector is scratch: the next call overwrites it."""
         self._set_targets(targets_um)
         n = self.steps_for(dt_s)
-        strain, strain_pos = self._strain.take(3 * n)
-        probe, probe_pos = self._probe.take(3) if n else (self._out, 0)
-        kernel.advance_packed(
-            n, self._state, self._const, strain, strain_pos, probe, probe_pos, self._out
-        )
+        kernel.advance_packed(n, self._state, self._const, self._rng, self._out)
         if n:
             self._steps += n
             self.t_s = self._steps / self.servo_rate_hz
@@ -269,14 +238,12 @@ class SimulatedStage:
         """Run ``sim.control_law`` and the plant together for n outer periods of dt_s, in
         one compiled call: ``law_state`` and ``out`` (float64 vectors of the law's layout)
         are advanced in place. The noise comes from this stage's streams in the order
-        ``advance`` takes it, so a fused run equals n updates each followed by ``advance``."""
+        ``advance`` draws it, so a fused run equals n updates each followed by ``advance``."""
         steps = self.steps_for(dt_s)
         if n <= 0:
             return
-        noise = (*self._strain.take(3 * steps * n), *self._probe.take(3 * n))
-        kernel.loop_run(
-            n, steps, dt_s, (law_state, law_config, out), self._state, self._const, noise
-        )
+        law = (law_state, law_config, out)
+        kernel.loop_run(n, steps, dt_s, law, self._state, self._const, self._rng)
         self._steps += n * steps
         self.t_s = self._steps / self.servo_rate_hz
 
