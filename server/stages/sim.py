@@ -26,14 +26,24 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from server.stages import NotConnectedError, Readings, StageInfo
-from sim.plant import PlantParams, PlantReadings, SimulatedStage
+from sim.plant import PlantParams, PlantReadings, SimulatedStage, kernel
 from sim.probes import ProbeErrors, ProbeGeometry
-from sim.types import Actuators
+from sim.types import Actuators, Pose
 
 if TYPE_CHECKING:
     from server.settings import Settings
 
 log = logging.getLogger(__name__)
+
+# advance_vector's layout, unpacked by position in exchange()
+if (kernel.R_TRUE, kernel.R_TIP, kernel.R_GAUGE, kernel.R_VOLTS, kernel.R_SERVO) != (
+    0,
+    3,
+    9,
+    12,
+    15,
+) or kernel.N_READ != 18:
+    raise ImportError("sim.plant.kernel's readings layout changed: update SimStage.exchange")
 
 _MEMORY_EVERY_S = 0.05  # the device memory is rewritten at most this often
 _SETTLE_S = 0.2  # a restored device settles this long at its targets before reporting
@@ -111,7 +121,20 @@ class SimStage:
             targets = tuple(float(v) for v in self.plant.targets)
         else:
             targets = tuple(targets_um)
-        readings = self._readings(self.plant.advance(targets, dt_s))
+        # The plant's readings vector, not PlantReadings: one record per tick, not two.
+        x, y, g, l0, l1, l2, _, _, _, s0, s1, s2, v0, v1, v2, o0, o1, o2 = (
+            self.plant.advance_vector(targets, dt_s).tolist()
+        )
+        true_pose = Pose(x, y, g)
+        readings = Readings(
+            t_s=self.plant.t_s,
+            strain_um=(s0, s1, s2),
+            voltage_v=(v0, v1, v2),
+            probe_um=self.probe_errors.read(self.probes, true_pose, self._rng),
+            servo_on=(o0 > 0.5, o1 > 0.5, o2 > 0.5),
+            true_pose=true_pose,
+            true_l_um=(l0, l1, l2),
+        )
         self._remember()
         return readings
 
@@ -161,11 +184,11 @@ class SimStage:
         """Write the held targets (atomically) when they changed, at most every 50 ms."""
         if self._memory_path is None:
             return
-        targets = tuple(round(float(v), 9) for v in self.plant.targets)
         now = time.monotonic()
-        if targets == self._memory_targets or not (
-            force or now - self._memory_written_s >= _MEMORY_EVERY_S
-        ):
+        if not (force or now - self._memory_written_s >= _MEMORY_EVERY_S):
+            return  # checked first: most ticks end here, before any rounding
+        targets = tuple(round(float(v), 9) for v in self.plant.targets)
+        if targets == self._memory_targets:
             return
         tmp = self._memory_path.with_suffix(".tmp")
         try:

@@ -120,6 +120,8 @@ class SimulatedStage:
         self.params = params if params is not None else PlantParams()
         self.mechanism = build_mechanism(self.params)
         self.stroke: StrokeRange = self.params.stroke
+        self._stroke_um = (float(self.stroke.min_um), float(self.stroke.max_um))
+        self._last_dt_s, self._last_steps = -1.0, 0
         self.servo_rate_hz: float = self.params.servo_rate_hz
         n_ops = self.params.hysteresis_operators
         # Play thresholds spread over half the amplifier span: loops of every size.
@@ -193,6 +195,13 @@ class SimulatedStage:
     # ----- time -----
     def steps_for(self, dt_s: float) -> int:
         """Number of servo periods in dt_s; dt_s must be a whole number of them."""
+        if dt_s == self._last_dt_s:  # every tick asks for the same period
+            return self._last_steps
+        n = self._steps_for(dt_s)
+        self._last_dt_s, self._last_steps = dt_s, n
+        return n
+
+    def _steps_for(self, dt_s: float) -> int:
         if not (np.isfinite(dt_s) and dt_s >= 0):
             raise ValueError("require finite dt_s >= 0")
         n = round(dt_s * self.servo_rate_hz)
@@ -205,15 +214,15 @@ class SimulatedStage:
         # Scalar Python: this runs every outer tick, and numpy's small-array calls cost more.
         if len(targets_um) != 3:
             raise ValueError(f"targets_um needs 3 values, got {len(targets_um)}")
-        lo, hi = self.stroke.min_um, self.stroke.max_um
-        t = [float(v) for v in targets_um]
-        for v in t:
-            if not (lo - _STROKE_TOL_UM <= v <= hi + _STROKE_TOL_UM):  # False for NaN too
-                if not math.isfinite(v):
-                    raise ValueError("targets_um must be finite")
-                raise ValueError(f"targets_um {t} outside the stroke {lo:g}…{hi:g} µm")
-        tg = self.targets
-        tg[0], tg[1], tg[2] = (min(max(v, lo), hi) for v in t)
+        lo, hi = self._stroke_um
+        t0, t1, t2 = float(targets_um[0]), float(targets_um[1]), float(targets_um[2])
+        a, b = lo - _STROKE_TOL_UM, hi + _STROKE_TOL_UM
+        if not (a <= t0 <= b and a <= t1 <= b and a <= t2 <= b):  # False for NaN too
+            t = [t0, t1, t2]
+            if not all(math.isfinite(v) for v in t):
+                raise ValueError("targets_um must be finite")
+            raise ValueError(f"targets_um {t} outside the stroke {lo:g}…{hi:g} µm")
+        self.targets[:] = (min(max(t0, lo), hi), min(max(t1, lo), hi), min(max(t2, lo), hi))
 
     def advance(self, targets_um: Sequence[float], dt_s: float) -> PlantReadings:
         """Run the inner PI servo (10 kHz) and the mechanism for dt_s (whole servo periods)."""
