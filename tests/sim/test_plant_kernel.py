@@ -159,3 +159,75 @@ def test_servo_removes_the_hysteresis() -> None:
     tips = [s.advance([v, v, v], 0.05).true_l_um[0] for v in levels]
     up, down = np.array(tips[:11]), np.array(tips[11:])[::-1]
     assert np.max(np.abs(down - up)) < 0.001 * 10.0
+
+
+def test_kernel_noise_is_standard_normal_and_reproducible() -> None:
+    """The kernel's own draws (SplitMix64 + ziggurat), read through the probe noise with
+    unit sigmas: N(0, 1) by moments, tails and a Kolmogorov-Smirnov test; the same seed
+    gives the same draws, another seed others."""
+    import scipy.stats
+
+    def draws(seed: int, n: int) -> np.ndarray:
+        stage = SimulatedStage(seed=seed)
+        const = stage._const.copy()
+        const[kernel.SENSOR_UM : kernel.SENSOR_UM + 3] = 1.0
+        state, rng = stage._state.copy(), stage._rng.copy()
+        out = np.empty((n, 3))
+        for k in range(n):
+            kernel.probe_noise(state, const, rng)
+            out[k] = state[kernel.PROBE_NOISE : kernel.PROBE_NOISE + 3]
+        return out.ravel()
+
+    z = draws(5, 40_000)
+    assert abs(z.mean()) < 0.01
+    assert abs(z.std() - 1.0) < 0.01
+    assert abs(scipy.stats.kurtosis(z)) < 0.05
+    assert scipy.stats.kstest(z, "norm").pvalue > 1e-3
+    tail = np.mean(np.abs(z) > 3.0) / (2 * scipy.stats.norm.sf(3.0))  # expect 1 ± 0.1
+    assert 0.8 < tail < 1.2
+    assert np.array_equal(draws(5, 100), z[:300])
+    assert not np.allclose(draws(6, 100), z[:300])
+
+
+def test_a_warm_start_loads_the_compiled_kernel_without_numba() -> None:
+    """This process built (or found) the ahead-of-time extension at import: a new one
+    loads it, so its first tick pays neither numba's import nor its cache loads."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from sim.plant import kernel; "
+        "assert kernel.BACKEND == 'aot', kernel.BACKEND; "
+        "assert 'numba' not in sys.modules, 'numba imported'"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.slow
+def test_jit_fallback_runs_the_same_kernel() -> None:
+    """MICROSTAGE_KERNEL=jit (numba's JIT, as without a C compiler) gives the run the
+    extension gives, to rounding (the plant's fastmath may reassociate)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import json; from sim.plant import SimulatedStage, kernel; "
+        "from sim.plant.closed_loop import ClosedLoop; from sim.controller import Controller; "
+        "from sim.types import Pose; s = SimulatedStage(seed=3); c = Controller(); "
+        "c.set_mode('closed'); c.set_setpoint(Pose(4.0, -1.0, -300.0)); "
+        "loop = ClosedLoop(s, c); loop.run(0.05); r = s.advance(s.targets, 0.001); "
+        "print(json.dumps([kernel.BACKEND, list(r.true_pose), list(r.strain_um)]))"
+    )
+    runs = []
+    for mode in ("aot", "jit"):
+        env = {**os.environ, "MICROSTAGE_KERNEL": mode}
+        done = subprocess.run(
+            [sys.executable, "-c", code], check=True, env=env, capture_output=True, text=True
+        )
+        runs.append(json.loads(done.stdout))
+    (ba, pa, ga), (bb, pb, gb) = runs
+    assert (ba, bb) == ("aot", "jit")
+    assert_allclose(pa, pb, rtol=1e-9, atol=1e-9)
+    assert_allclose(ga, gb, rtol=1e-9, atol=1e-9)
