@@ -1,11 +1,16 @@
-"""Speed of the simulated stage and controller, and Table III over 10 seeds.
+"""The simulator's three speed targets (issue 11), each as a factor of real time.
 
-Targets (issue 3): the full closed-loop simulation (plant and inner servo at 10 kHz, outer
-loop at 1 kHz) at least 200x faster than real time on one core; one controller update in
-at most 20 µs; Table III with the default seed within 2x of the paper, closed loop at
-least 5x better than open loop in every DOF. Also the cost of numba: its install size,
-the first compile (empty cache) and a warm start. Run: ``python bench/bench_sim.py``.
-Figures are medians of repeated runs; on a shared machine expect them to vary.
+1. The kernel: the closed loop (10 kHz plant and inner servo, 1 kHz control law) run
+   fused in one compiled call, ``ClosedLoop.run``; target >= 1000x.
+2. The server's per-tick path: ``ControlLoop.step()`` on a virtual clock with the
+   ``SimStage`` backend, closed loop, one 1 ms tick each (controller update, plant
+   advance, probe read and transform, snapshot); target >= 100x.
+3. A 200-point ``microstage experiment random-points --n 200`` (120 s simulated), timed
+   from process start, imports included, with a warm kernel cache; target >= 600x.
+
+Times are CPU time of this process (1, 2) or of the child (3, wall time printed beside
+it): on a shared machine wall time measures the neighbours. Medians of repeats; the load
+average is printed with the figures. Run: ``python bench/bench_sim.py``.
 """
 
 from __future__ import annotations
@@ -15,161 +20,102 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+import json  # noqa: E402
+import resource  # noqa: E402
 import statistics  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
-import tempfile  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
-from pathlib import Path  # noqa: E402
 
-import numpy as np  # noqa: E402
-
-from sim import paper  # noqa: E402
+from server.events import EventBus  # noqa: E402
+from server.loop import ControlLoop  # noqa: E402
+from server.stages.sim import SimStage  # noqa: E402
 from sim.controller import Controller  # noqa: E402
-from sim.experiments.random_points import random_points  # noqa: E402
-from sim.plant import SimulatedStage  # noqa: E402
+from sim.kinematics import StageKinematics  # noqa: E402
+from sim.plant import SimulatedStage, kernel  # noqa: E402
 from sim.plant.closed_loop import ClosedLoop  # noqa: E402
-from sim.types import POSE_FIELDS, Pose  # noqa: E402
+from sim.types import Pose  # noqa: E402
 
 REPEATS = 5
-SEEDS = range(1, 11)
+GOAL = Pose(3.0, -2.0, -400.0)
 
 
-def _median(fn: Callable[[], float]) -> float:
-    return statistics.median(fn() for _ in range(REPEATS))
+def _median(fn: Callable[[], float], repeats: int = REPEATS) -> float:
+    return statistics.median(fn() for _ in range(repeats))
 
 
-def _loop(mode: str = "closed") -> ClosedLoop:
-    stage, ctrl = SimulatedStage(seed=1), Controller()
-    ctrl.set_mode(mode)  # type: ignore[arg-type]
-    ctrl.set_setpoint(Pose(3.0, -2.0, -400.0))
-    loop = ClosedLoop(stage, ctrl)
-    loop.run(0.01)  # compile / load the kernel outside the timing
-    loop.run(0.01, fused=False)
-    return loop
-
-
-def realtime_factor(fused: bool, sim_s: float) -> float:
-    loop = _loop()
-
-    def once() -> float:
-        t0 = time.perf_counter()
-        loop.run(sim_s, fused=fused)
-        return sim_s / (time.perf_counter() - t0)
-
-    return _median(once)
-
-
-def controller_update_us(n: int = 100_000) -> float:
+def kernel_factor(sim_s: float = 5.0) -> float:
+    """Simulated seconds per CPU second of the fused closed loop."""
     ctrl = Controller()
     ctrl.set_mode("closed")
-    ctrl.set_setpoint(Pose(3.0, -2.0, -400.0))
-    strain, pose = (4.0, 3.0, 5.0), Pose(3.01, -2.0, -399.9)
+    ctrl.set_setpoint(GOAL)
+    loop = ClosedLoop(SimulatedStage(seed=1), ctrl)
+    loop.run(0.01)
 
     def once() -> float:
-        t0 = time.perf_counter()
-        for _ in range(n):
-            ctrl.update(strain, pose, 0.001)
-        return (time.perf_counter() - t0) / n * 1e6
+        t0 = time.process_time()
+        loop.run(sim_s)
+        return sim_s / (time.process_time() - t0)
 
     return _median(once)
 
 
-def stage_advance_us(n: int = 20_000) -> float:
-    stage = SimulatedStage(seed=1)
-    stage.advance([4.0, 3.0, 5.0], 0.001)
+def tick_us(n: int = 2000) -> float:
+    """CPU µs of one ControlLoop.step() (1 ms of loop time) with SimStage, closed loop."""
+    ctrl = Controller()
+    loop = ControlLoop(
+        SimStage(seed=1),
+        ctrl,
+        StageKinematics.from_jacobian(ctrl.config.jacobian),
+        EventBus(None),
+        clock="virtual",
+    )
+    loop.set_mode("closed", "bench")
+    loop.request_move(GOAL, "bench")
+    loop.advance(0.1)
 
     def once() -> float:
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for _ in range(n):
-            stage.advance([4.0, 3.0, 5.0], 0.001)
-        return (time.perf_counter() - t0) / n * 1e6
+            loop.step()
+        return (time.process_time() - t0) / n * 1e6
 
     return _median(once)
 
 
-def table3_over_seeds() -> None:
-    rows = {"open": [], "closed": []}  # type: dict[str, list[list[float]]]
-    true_rows: list[list[float]] = []
-    for seed in SEEDS:
-        r = random_points(11, seed)
-        for mode in rows:
-            rows[mode].append(list(r.loops[mode].mean_abs_error))
-        true_rows.append(list(r.loops["closed"].mean_true_abs_error))
-    print("\nTable III over seeds 1-10 (11 points each): mean ± std [min … max]")
-    print(f"{'':14}{'ours':>38}{'paper':>8}{'seed 1':>9}")
-    for mode, vals in rows.items():
-        a = np.array(vals)
-        for k, f in enumerate(POSE_FIELDS):
-            ref = paper.TABLE3_MEAN_ABS_ERROR[mode][f]
-            v = a[:, k]
-            spread = f"{v.mean():.4f} ± {v.std():.4f} [{v.min():.4f} … {v.max():.4f}]"
-            print(f"{mode + ' ' + f:18}{spread:>34}{ref:8.2f}{a[0, k]:9.4f}")
-    o, c = np.array(rows["open"]), np.array(rows["closed"])
-    ratio = o / c
-    print("open/closed ratio per seed, min over seeds (x, y, γ):", np.round(ratio.min(axis=0), 1))
-    within = np.all((o[0] / _paper("open") <= 2) & (o[0] / _paper("open") >= 0.5)) and np.all(
-        (c[0] / _paper("closed") <= 2) & (c[0] / _paper("closed") >= 0.5)
-    )
-    print(f"seed 1 within 2x of every Table III entry: {bool(within)}")
-    t = np.array(true_rows)
-    print("closed loop true error (simulator's truth), mean over seeds:", np.round(t.mean(0), 4))
-
-
-def _paper(mode: str) -> np.ndarray:
-    return np.array([paper.TABLE3_MEAN_ABS_ERROR[mode][f] for f in POSE_FIELDS])
-
-
-def numba_costs() -> None:
-    import llvmlite
-    import numba
-
-    size_mb = (
-        sum(
-            f.stat().st_size
-            for pkg in (numba, llvmlite)
-            for f in Path(pkg.__file__).parent.rglob("*")
-            if f.is_file()
-        )
-        / 2**20
-    )
-    code = "from sim.plant.closed_loop import ClosedLoop\n" + _COLD_RUN
-    with tempfile.TemporaryDirectory() as cache:
-        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
-        cold = _timed_python(code, env)
-        warm = _timed_python(code, env)
-    bare = _timed_python("import sim.geometry", dict(os.environ))
-    print(f"\nnumba {numba.__version__} + llvmlite install size: {size_mb:.0f} MB")
-    print(f"process start to first closed-loop tick: cold cache {cold:.2f} s, warm {warm:.2f} s")
-    print(f"(python + numpy + the kinematics alone: {bare:.2f} s)")
-
-
-_COLD_RUN = """
-from sim.controller import Controller
-from sim.plant import SimulatedStage
-from sim.types import Pose
-c = Controller(); c.set_mode("closed"); c.set_setpoint(Pose(1.0, 1.0, -100.0))
-ClosedLoop(SimulatedStage(), c).run(0.01)
-"""
-
-
-def _timed_python(code: str, env: dict[str, str]) -> float:
+def cli_run() -> tuple[float, float, float]:
+    """(simulated s, child CPU s, wall s) of one 200-point random-points process."""
+    cmd = [sys.executable, "-m", "server.cli", "experiment", "random-points", "--n", "200"]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-c", code], check=True, env=env)
-    return time.perf_counter() - t0
+    done = subprocess.run([*cmd, "--json"], check=True, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return float(json.loads(done.stdout)["simulated_s"]), cpu, wall
 
 
 def main() -> None:
-    print("Simulated stage: speed on one core (medians of 5; a shared machine varies)")
-    fused = realtime_factor(True, 10.0)
-    stepwise = realtime_factor(False, 1.0)
-    print(f"closed loop, fused kernel (10 kHz servo + 1 kHz outer): {fused:7.0f}x real time")
-    print(f"closed loop, tick by tick in Python (server's path):    {stepwise:7.1f}x real time")
-    print(f"one Controller.update:        {controller_update_us():6.2f} µs  (target ≤ 20)")
-    print(f"one SimulatedStage.advance (1 ms = 10 servo steps): {stage_advance_us():6.2f} µs")
-    table3_over_seeds()
-    numba_costs()
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; kernel: "
+          f"{getattr(kernel, 'BACKEND', 'jit')}")  # fmt: skip
+    k = kernel_factor()
+    print(f"1. kernel, fused closed loop:     {k:7.0f}x real time   (target >= 1000)")
+    us = tick_us()
+    print(
+        f"2. server tick, ControlLoop.step: {1e3 / us:7.1f}x real time   (target >= 100;"
+        f" {us:.1f} µs per 1 ms tick)"
+    )
+    cli_run()  # warm: the kernel extension and the bytecode caches exist from here on
+    runs = [cli_run() for _ in range(3)]
+    sim_s = runs[0][0]
+    cpu = statistics.median(r[1] for r in runs)
+    wall = statistics.median(r[2] for r in runs)
+    print(
+        f"3. random-points --n 200 process: {sim_s / cpu:7.0f}x real time   (target >= 600;"
+        f" {sim_s:.0f} s simulated in {cpu:.2f} s CPU, {wall:.2f} s wall = {sim_s / wall:.0f}x)"
+    )
+    print(f"load average {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":
