@@ -28,16 +28,23 @@ import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 
+import numpy as np  # noqa: E402
+
 from server.events import EventBus  # noqa: E402
 from server.loop import ControlLoop  # noqa: E402
 from server.stages.sim import SimStage  # noqa: E402
+from sim import paper  # noqa: E402
 from sim.controller import Controller  # noqa: E402
+from sim.experiments.random_points import random_points  # noqa: E402
 from sim.kinematics import StageKinematics  # noqa: E402
 from sim.plant import SimulatedStage, kernel  # noqa: E402
 from sim.plant.closed_loop import ClosedLoop  # noqa: E402
-from sim.types import Pose  # noqa: E402
+from sim.types import POSE_FIELDS, Pose  # noqa: E402
 
 REPEATS = 5
+SEEDS = range(
+    1, 11
+)  # Table III, by hand: python -c "import bench.bench_sim as b; b.table3_over_seeds()"
 GOAL = Pose(3.0, -2.0, -400.0)
 
 
@@ -94,6 +101,38 @@ def cli_run() -> tuple[float, float, float]:
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return float(json.loads(done.stdout)["simulated_s"]), cpu, wall
+
+
+def table3_over_seeds() -> None:
+    rows = {"open": [], "closed": []}  # type: dict[str, list[list[float]]]
+    true_rows: list[list[float]] = []
+    for seed in SEEDS:
+        r = random_points(11, seed)
+        for mode in rows:
+            rows[mode].append(list(r.loops[mode].mean_abs_error))
+        true_rows.append(list(r.loops["closed"].mean_true_abs_error))
+    print("\nTable III over seeds 1-10 (11 points each): mean ± std [min … max]")
+    print(f"{'':14}{'ours':>38}{'paper':>8}{'seed 1':>9}")
+    for mode, vals in rows.items():
+        a = np.array(vals)
+        for k, f in enumerate(POSE_FIELDS):
+            ref = paper.TABLE3_MEAN_ABS_ERROR[mode][f]
+            v = a[:, k]
+            spread = f"{v.mean():.4f} ± {v.std():.4f} [{v.min():.4f} … {v.max():.4f}]"
+            print(f"{mode + ' ' + f:18}{spread:>34}{ref:8.2f}{a[0, k]:9.4f}")
+    o, c = np.array(rows["open"]), np.array(rows["closed"])
+    ratio = o / c
+    print("open/closed ratio per seed, min over seeds (x, y, γ):", np.round(ratio.min(axis=0), 1))
+    within = np.all((o[0] / _paper("open") <= 2) & (o[0] / _paper("open") >= 0.5)) and np.all(
+        (c[0] / _paper("closed") <= 2) & (c[0] / _paper("closed") >= 0.5)
+    )
+    print(f"seed 1 within 2x of every Table III entry: {bool(within)}")
+    t = np.array(true_rows)
+    print("closed loop true error (simulator's truth), mean over seeds:", np.round(t.mean(0), 4))
+
+
+def _paper(mode: str) -> np.ndarray:
+    return np.array([paper.TABLE3_MEAN_ABS_ERROR[mode][f] for f in POSE_FIELDS])
 
 
 def main() -> None:
