@@ -289,10 +289,19 @@ def _readings_packed(s: FloatArray, c: FloatArray, out: FloatArray) -> None:
 
 
 def _advance_packed(
-    n_steps: int, s: FloatArray, c: FloatArray, rng: NDArray[np.uint64], out: FloatArray
+    n_steps: int,
+    s: FloatArray,
+    c: FloatArray,
+    rng: NDArray[np.uint64],
+    out: FloatArray,
+    t0: float,
+    t1: float,
+    t2: float,
 ) -> None:
-    """One outer tick of the plant in one call: n_steps servo periods, then (if any) the
-    probes' new noise, then the readings (``R_*``) into out."""
+    """One outer tick of the plant in one call: hold the targets t0-t2 (µm, checked and
+    clipped by the caller), run n_steps servo periods, then (if any) draw the probes' new
+    noise, then write the readings (``R_*``) into out."""
+    s[TARGETS], s[TARGETS + 1], s[TARGETS + 2] = t0, t1, t2
     if n_steps > 0:
         _servo_steps(n_steps, s, c, rng, s[0:0])
         _probe_noise(s, c, rng)
@@ -416,7 +425,7 @@ SIGNATURES = {
     "_servo_steps": f"void(int64, {_V}, {_V}, {_R}, {_V})",
     "_probe_noise": f"void({_V}, {_V}, {_R})",
     "_readings_packed": f"void({_V}, {_V}, {_V})",
-    "_advance_packed": f"void(int64, {_V}, {_V}, {_R}, {_V})",
+    "_advance_packed": f"void(int64, {_V}, {_V}, {_R}, {_V}, float64, float64, float64)",
     "_loop_run_scalar": f"void(int64, int64, float64, UniTuple({_V}, 3), {_V}, {_V}, {_R})",
     "_law_update": (
         f"void({_V}, {_V}, {_V}, float64, float64, float64, boolean,"

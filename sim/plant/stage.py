@@ -157,7 +157,7 @@ class SimulatedStage:
         """Call each compiled kernel once on scratch state, so that loading (or compiling)
         them happens here and not in the first tick of a real-time loop."""
         state, rng = self._state.copy(), self._rng.copy()
-        kernel.advance_packed(1, state, self._const, rng, np.zeros(kernel.N_READ))
+        kernel.advance_packed(1, state, self._const, rng, np.zeros(kernel.N_READ), 0.0, 0.0, 0.0)
         self.readings()
 
     # ----- state -----
@@ -209,8 +209,8 @@ class SimulatedStage:
             raise ValueError(f"dt_s={dt_s} is not a multiple of the servo period")
         return int(n)
 
-    def _set_targets(self, targets_um: Sequence[float] | FloatArray) -> None:
-        """Check the targets against the stroke, then hold them (clipped to it)."""
+    def _checked_targets(self, targets_um: Sequence[float] | FloatArray) -> Triple:
+        """The targets checked against the stroke and clipped to it."""
         # Scalar Python: this runs every outer tick, and numpy's small-array calls cost more.
         if len(targets_um) != 3:
             raise ValueError(f"targets_um needs 3 values, got {len(targets_um)}")
@@ -222,7 +222,7 @@ class SimulatedStage:
             if not all(math.isfinite(v) for v in t):
                 raise ValueError("targets_um must be finite")
             raise ValueError(f"targets_um {t} outside the stroke {lo:g}…{hi:g} µm")
-        self.targets[:] = (min(max(t0, lo), hi), min(max(t1, lo), hi), min(max(t2, lo), hi))
+        return (min(max(t0, lo), hi), min(max(t1, lo), hi), min(max(t2, lo), hi))
 
     def advance(self, targets_um: Sequence[float], dt_s: float) -> PlantReadings:
         """Run the inner PI servo (10 kHz) and the mechanism for dt_s (whole servo periods)."""
@@ -233,9 +233,9 @@ class SimulatedStage:
         probe pose, gauge, volts, servo), for callers that build their own records.
 
         The vector is scratch: the next call overwrites it."""
-        self._set_targets(targets_um)
+        t0, t1, t2 = self._checked_targets(targets_um)
         n = self.steps_for(dt_s)
-        kernel.advance_packed(n, self._state, self._const, self._rng, self._out)
+        kernel.advance_packed(n, self._state, self._const, self._rng, self._out, t0, t1, t2)
         if n:
             self._steps += n
             self.t_s = self._steps / self.servo_rate_hz
