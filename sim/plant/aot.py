@@ -11,17 +11,20 @@ functions of ``kernel``.
 The extension's name carries a digest of everything its code depends on (the kernel and
 control-law sources, numba, numpy and Python versions, the CPU), so a stale one is never loaded.
 When it is missing, ``load`` builds it once in a subprocess (``python -m sim.plant.aot``,
-about as long as numba's first compile) and returns None if that fails: no compiler, no
-writable directory, ``MICROSTAGE_KERNEL=jit``; the kernel then uses numba's JIT.
+about as long as numba's first compile) and returns None if that fails: no C compiler, no
+writable directory (a failed build is remembered per digest), ``MICROSTAGE_KERNEL=jit``;
+the kernel then uses numba's JIT.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib.machinery
 import importlib.util
 import logging
 import os
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -89,7 +92,7 @@ def load() -> ModuleType | None:
         return None
     name = module_name()
     path = _path(name)
-    if not path.is_file() and not _build(path.parent):
+    if not path.is_file() and not _build(path.parent, path.with_suffix(".failed")):
         return None
     spec = importlib.util.spec_from_file_location(name, path)
     if spec is None or spec.loader is None:
@@ -103,7 +106,14 @@ def load() -> ModuleType | None:
     return module
 
 
-def _build(out_dir: Path) -> bool:
+def _build(out_dir: Path, failed: Path) -> bool:
+    """Build in a subprocess; a failure is remembered (``failed``) so that later processes
+    go straight to the JIT instead of compiling for nothing again."""
+    if failed.exists():
+        return False
+    if not (os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")):
+        _log.info("no C compiler: the plant kernel runs on numba's JIT")
+        return False
     _log.info("compiling the plant kernel ahead of time into %s (once per source change)", out_dir)
     env = {**os.environ, MODE_ENV: "jit"}
     cmd = [sys.executable, "-m", "sim.plant.aot", str(out_dir)]
@@ -115,6 +125,8 @@ def _build(out_dir: Path) -> bool:
     if done.returncode != 0:
         tail = done.stderr.strip().splitlines()[-3:]
         _log.warning("ahead-of-time compile of the plant kernel failed: %s", " | ".join(tail))
+        with contextlib.suppress(OSError):  # unwritable: every process retries, still correct
+            failed.write_text("\n".join(tail))
         return False
     return True
 
