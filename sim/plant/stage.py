@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim import filters
+from sim import control_law, filters
 from sim.plant import kernel
 from sim.plant.mechanics import Mechanism, build_mechanism
 from sim.plant.params import PlantParams
@@ -159,6 +159,11 @@ class SimulatedStage:
         state, rng = self._state.copy(), self._rng.copy()
         kernel.advance_packed(1, state, self._const, rng, np.zeros(kernel.N_READ), 0.0, 0.0, 0.0)
         self.readings()
+        # The control law too: Controller.update runs it compiled once this module is loaded.
+        cl = control_law
+        law = (np.zeros(cl.N_STATE), np.zeros(cl.N_CONFIG), np.zeros(cl.N_OUT))
+        kernel.law_update(*law, 0.0, 0.0, 0.0, False, 0.0, 0.0, 0.0, 1e-3)
+        kernel.loop_run(0, 1, 1e-3, law, state, self._const, rng)
 
     # ----- state -----
     def reset(self) -> None:
