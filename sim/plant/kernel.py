@@ -29,6 +29,7 @@ One servo period, in order (sample, compute, actuate: a one-period delay as on t
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 import math
@@ -100,9 +101,10 @@ _ZIG_V = 4.92867323399e-3  # area of each layer
 _TWO_M53 = 2.0**-53
 
 
+@functools.cache
 def ziggurat_tables() -> FloatArray:
     """k (acceptance bounds, integers below 2^52), w (widths per unit) and f (densities)
-    of the 256 layers, concatenated: Marsaglia & Tsang's construction."""
+    of the 256 layers, concatenated (read-only): Marsaglia & Tsang's construction."""
     m = 2.0**52
     k, w, f = np.zeros(256), np.zeros(256), np.zeros(256)
     de = te = _ZIG_R
@@ -115,7 +117,9 @@ def ziggurat_tables() -> FloatArray:
         k[i + 1] = math.floor(de / te * m)
         te = de
         f[i], w[i] = math.exp(-0.5 * de * de), de / m
-    return np.concatenate([k, w, f])
+    tables = np.concatenate([k, w, f])
+    tables.setflags(write=False)
+    return tables
 
 
 def _mix(z: np.uint64) -> np.uint64:
