@@ -1,8 +1,10 @@
 """The end-effector control law: one source for the server's tick and the compiled kernel.
 
-``control_law_step`` is plain Python over float sequences (no numba here): the server's
-``Controller.update`` calls it on Python lists, ``sim.plant.kernel`` compiles the very same
-function with ``numba.njit`` and calls it on float64 arrays. State, configuration and
+``control_law_step`` is plain Python over float sequences (no numba here).
+``sim.plant.kernel`` compiles the very same function (ahead of time or with ``numba.njit``)
+for the fused kernel and registers it here (``use_compiled``); ``Controller.update`` then
+calls the compiled one on float64 arrays, and the interpreted one on Python lists in a
+process that never loads the simulator. State, configuration and
 output are flat vectors whose layouts are the ``S_*``, ``C_*`` and ``O_*`` offsets below;
 ``sim.controller`` owns the state and builds the configuration.
 

@@ -191,7 +191,8 @@ class Controller:
                 st = self.state = np.array(st, dtype=np.float64)
             g, p = strain_um, sensor_pose if sensor_pose is not None else _ZERO
             fast(st, self._law_array, self._out_array, float(g[0]), float(g[1]), float(g[2]),
-                 sensor_pose is not None, float(p[0]), float(p[1]), float(p[2]), dt_s)  # fmt: skip
+                 sensor_pose is not None, float(p[0]), float(p[1]), float(p[2]),
+                 float(dt_s))  # fmt: skip
             out = self._out_array.tolist()
         else:
             out = self._out
