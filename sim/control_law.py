@@ -1,8 +1,10 @@
 """The end-effector control law: one source for the server's tick and the compiled kernel.
 
-``control_law_step`` is plain Python over float sequences (no numba here): the server's
-``Controller.update`` calls it on Python lists, ``sim.plant.kernel`` compiles the very same
-function with ``numba.njit`` and calls it on float64 arrays. State, configuration and
+``control_law_step`` is plain Python over float sequences (no numba here).
+``sim.plant.kernel`` compiles the very same function (ahead of time or with ``numba.njit``)
+for the fused kernel and registers it here (``use_compiled``); ``Controller.update`` then
+calls the compiled one on float64 arrays, and the interpreted one on Python lists in a
+process that never loads the simulator. State, configuration and
 output are flat vectors whose layouts are the ``S_*``, ``C_*`` and ``O_*`` offsets below;
 ``sim.controller`` owns the state and builds the configuration.
 
@@ -29,7 +31,7 @@ One update at the outer rate, per DOF (x µm, y µm, γ µrad):
 from __future__ import annotations
 
 import math
-from collections.abc import MutableSequence, Sequence
+from collections.abc import Callable, MutableSequence, Sequence
 from typing import TypeAlias
 
 import numpy as np
@@ -74,6 +76,20 @@ O_ONT = 9  # 3: on target (1.0 / 0.0)
 O_SAT = 12  # 3: target clipped at the stroke
 O_CORR = 15  # 3: correction c
 N_OUT = 18
+
+# ``control_law_step`` compiled by ``sim.plant.kernel`` with scalar readings, registered
+# there at import (``use_compiled``): (state, config, out, g0, g1, g2, has_sensor, p0, p1,
+# p2, dt_s), all vectors float64 arrays. None until then, and in a process that never
+# loads the simulator (a hardware stage process), which runs the interpreted function.
+CompiledStep: TypeAlias = Callable[..., None]
+compiled_step: CompiledStep | None = None
+
+
+def use_compiled(step: CompiledStep | None) -> None:
+    """Register (or, with None, withdraw) the compiled form of ``control_law_step``."""
+    global compiled_step
+    compiled_step = step
+
 
 VAR_UNKNOWN = 1e6  # variance of an estimate with no reading yet (µm², µrad²)
 _SAT_UM = 1e-9  # clipping by less is rounding at a limit one asked for
@@ -144,7 +160,7 @@ def control_law_step(
         out[O_SAT + i] = 1.0 if abs(target - raw) > _SAT_UM else 0.0
 
 
-def reference_state(st: Sequence[float], i: int) -> tuple[float, float, float]:
+def reference_state(st: Vector, i: int) -> tuple[float, float, float]:
     """Position, velocity and acceleration of DOF i's shaped reference now."""
     s = min(st[S_TAU], st[S_T])
     a0, v0, p0 = st[S_A0 + i], st[S_V0 + i], st[S_P0 + i]
@@ -166,7 +182,7 @@ def move_duration_s(
 
 
 def plan_move(
-    st: MutableSequence[float], goal: Sequence[float], duration_s: float, offset: Sequence[float]
+    st: MutableVector, goal: Sequence[float], duration_s: float, offset: Sequence[float]
 ) -> None:
     """Start a move to ``goal`` over duration_s from the present reference plus ``offset``
     (which the caller takes out of the correction, so the command does not jump).
