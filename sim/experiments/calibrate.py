@@ -15,17 +15,10 @@ from typing import Any
 import numpy as np
 
 from sim import paper
-from sim.calibration import (
-    EQ5,
-    Calibration,
-    DesignName,
-    calibrate,
-    fit,
-    holdout_points,
-    pose_dict,
-    random_design,
-    sweep_design,
-)
+from sim.calibration import EQ5, Calibration, DesignName, fit, pose_dict, sweep_design
+from sim.engine import CalibrationSettings, measure, run_calibration
+from sim.engine import design_targets as design_targets  # the CLI and tests import it here
+from sim.engine_kernel import KernelSession
 from sim.experiments.random_points import (
     DEFAULT_SETTLE_S,
     LoopSummary,
@@ -34,48 +27,9 @@ from sim.experiments.random_points import (
     summarize,
 )
 from sim.experiments.sweep import CurveSpec
-from sim.models import KinematicModel, ModelKind, feed_forward
-from sim.plant import PlantParams, SimulatedStage
+from sim.models import KinematicModel, feed_forward
+from sim.plant import DEFAULT_STROKE, PlantParams, SimulatedStage
 from sim.types import FloatArray, Pose
-from sim.workspace import StrokeRange
-
-CALIBRATION_SETTLE_S = 0.05  # the servo settles a 10 µm jump in ~20 ms
-READING_PERIOD_S = 0.001  # the DS1104 sampling the probes
-
-
-def measure(
-    stage: SimulatedStage,
-    targets_um: FloatArray,
-    settle_s: float = CALIBRATION_SETTLE_S,
-    readings: int = 20,
-) -> tuple[FloatArray, FloatArray]:
-    """Hold each row of targets_um (n, 3) for settle_s, then average ``readings`` readings
-    1 ms apart: (gauge extensions (n, 3) µm, probe poses (n, 3))."""
-    if readings < 1:
-        raise ValueError("require readings >= 1")
-    l_rows, pose_rows = [], []
-    for targets in np.asarray(targets_um, dtype=np.float64):
-        stage.advance(targets, settle_s)
-        rs = [stage.advance(targets, READING_PERIOD_S) for _ in range(readings)]
-        l_rows.append(np.mean([r.strain_um for r in rs], axis=0))
-        pose_rows.append(np.mean([r.sensor_pose for r in rs], axis=0))
-    return np.array(l_rows), np.array(pose_rows)
-
-
-def design_targets(
-    design: DesignName,
-    stroke: StrokeRange,
-    seed: int,
-    n_random: int = 60,
-    step_um: float = 1.0,
-    repeats: int = 2,
-) -> FloatArray:
-    """The targets of ``design``: "sweeps" (Figure 5, up and down) or "random" (LHS)."""
-    if design == "sweeps":
-        return sweep_design(stroke, step_um, repeats)
-    if design == "random":
-        return random_design(stroke, n_random, seed)
-    raise ValueError(f"unknown design {design!r}; expected 'sweeps' or 'random'")
 
 
 def open_loop_points(
@@ -95,12 +49,6 @@ def open_loop_points(
         r = stage.advance(t, settle_s)
         results.append(PointResult(desired, r.sensor_pose, r.true_pose))
     return summarize(results)
-
-
-def _seeds(seed: int) -> tuple[int, int]:
-    """Independent seeds for the design and the held-out points, both from ``seed``."""
-    a, b = np.random.SeedSequence(seed).spawn(2)
-    return int(a.generate_state(1)[0]), int(b.generate_state(1)[0])
 
 
 @dataclass(frozen=True)
@@ -131,36 +79,19 @@ class CalibrationRun:
         }
 
 
-@dataclass(frozen=True)
-class RunSettings:
-    """How the simulated calibration is run; every default is the CLI's."""
-
-    design: DesignName = "sweeps"
-    model: ModelKind = "linear"
-    seed: int = 1
-    n_random: int = 60
-    step_um: float = 1.0
-    repeats: int = 2
-    readings: int = 20
-    n_holdout: int = 40
-    n_table3: int = 11
-    settle_s: float = CALIBRATION_SETTLE_S
+RunSettings = CalibrationSettings  # the CLI's name for it
 
 
 def calibration_experiment(
-    settings: RunSettings | None = None, params: PlantParams | None = None
+    settings: CalibrationSettings | None = None,
+    params: PlantParams | None = None,
+    n_table3: int = 11,
 ) -> CalibrationRun:
     """Visit the design and then held-out points on one stage, fit, validate, and run
     Table III's open loop with eq. 5 and with the identified model."""
     s = settings if settings is not None else RunSettings()
-    stage = SimulatedStage(params, seed=s.seed)
-    design_seed, holdout_seed = _seeds(s.seed)
-    targets = design_targets(s.design, stage.stroke, design_seed, s.n_random, s.step_um, s.repeats)
-    held = holdout_points(stage.stroke, s.n_holdout, holdout_seed)
-    l_fit, pose_fit = measure(stage, targets, s.settle_s, s.readings)
-    l_out, pose_out = measure(stage, held, s.settle_s, s.readings)
-    cal = calibrate(l_fit, pose_fit, l_out, pose_out, s.model, stage.stroke)
-    points = draw_points(s.n_table3, s.seed, EQ5, stage.stroke)
+    cal = run_calibration(KernelSession(s.seed, params), s)
+    points = draw_points(n_table3, s.seed, EQ5, DEFAULT_STROKE)
     open_loop = {
         name: open_loop_points(m, points, s.seed, params)
         for name, m in (("eq5", EQ5), ("identified", cal.fit.model))
@@ -174,12 +105,12 @@ def simulated_curves(
     """Figure 5's two measured curves, from the simulated stage: what the eddy-current
     probes read as one PZT extends (the paper's "experiments"), and the linear model with
     the Jacobian identified from the calibration sweeps ("after calibration")."""
-    stage = SimulatedStage(params, seed=seed)
-    l_um, pose = measure(stage, sweep_design(stage.stroke, 1.0, 1), readings=readings)
+    l_um, pose = measure(KernelSession(seed, params), sweep_design(DEFAULT_STROKE, 1.0, 1),
+                         readings=readings)  # fmt: skip
     identified = fit(l_um, pose, "linear").model
 
     def measured(l_um: FloatArray) -> FloatArray:
-        return measure(SimulatedStage(params, seed=seed), l_um, readings=readings)[1]
+        return measure(KernelSession(seed, params), l_um, readings=readings)[1]
 
     return [
         CurveSpec("simulated_measured", "simulated stage, eddy-current probes", measured),

@@ -15,10 +15,11 @@ from typing import Any
 import numpy as np
 
 from sim import paper
-from sim.controller import Controller, ControllerConfig, LoopMode
+from sim.controller import ControllerConfig, LoopMode
+from sim.engine import PointSettings, PoseMap, visit_points
+from sim.engine_kernel import KernelSession
 from sim.linear import LinearKinematics
-from sim.plant import DEFAULT_STROKE, PlantParams, SimulatedStage
-from sim.plant.closed_loop import ClosedLoop
+from sim.plant import DEFAULT_STROKE, PlantParams
 from sim.types import POSE_FIELDS, FloatArray, Pose
 from sim.workspace import StrokeRange
 
@@ -28,7 +29,7 @@ DEFAULT_SETTLE_S = 0.3  # the outer PI settles in ~0.15 s; twice that before rea
 def draw_points(
     n: int,
     seed: int,
-    kin: LinearKinematics | None = None,
+    kin: PoseMap | None = None,
     stroke: StrokeRange = DEFAULT_STROKE,
     margin_um: float = 0.5,
 ) -> list[Pose]:
@@ -41,7 +42,7 @@ def draw_points(
         raise ValueError("require n >= 1")
     if not 0 <= 2 * margin_um < stroke.max_um - stroke.min_um:
         raise ValueError("margin_um must leave part of the stroke")
-    k = kin if kin is not None else LinearKinematics(paper.JACOBIAN_EXPERIMENTAL)
+    k: PoseMap = kin if kin is not None else LinearKinematics(paper.JACOBIAN_EXPERIMENTAL)
     rng = np.random.default_rng(seed)
     ext = rng.uniform(stroke.min_um + margin_um, stroke.max_um - margin_um, size=(n, 3))
     return [Pose(*(float(v) for v in p)) for p in k.forward(ext)]
@@ -90,17 +91,18 @@ def run_loop(
     config: ControllerConfig | None = None,
     settle_s: float = DEFAULT_SETTLE_S,
 ) -> LoopSummary:
-    """Visit the points in order on a fresh stage (from rest) in one loop mode."""
-    stage = SimulatedStage(params, seed=seed)
-    ctrl = Controller(config)
-    ctrl.set_mode(mode)
-    loop = ClosedLoop(stage, ctrl)
-    results = []
-    for desired in points:
-        ctrl.set_setpoint(desired)
-        r = loop.run(settle_s)
-        results.append(PointResult(desired, r.sensor_pose, r.true_pose))
-    return summarize(results)
+    """Visit the points in order on a fresh stage (from rest) in one loop mode: the
+    engine's protocol (``sim.engine.visit_points``) on the compiled stepper."""
+    session = KernelSession(seed, params, config)
+    records = visit_points(session, points, mode, PointSettings(settle_s=settle_s))
+    return summarize([_point(r) for r in records])
+
+
+def _point(record: dict[str, Any]) -> PointResult:
+    def pose(key: str) -> Pose:
+        return Pose(*(float(v) for v in record[key].values()))
+
+    return PointResult(pose("desired"), pose("measured"), pose("true"))
 
 
 @dataclass(frozen=True)

@@ -12,21 +12,20 @@ pose, which in open loop holds the Jacobian's error.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from sim.controller import Controller, ControllerConfig, LoopMode
-from sim.plant import PlantParams, SimulatedStage
-from sim.plant.closed_loop import ClosedLoop, Trace
+from sim.controller import ControllerConfig, LoopMode
+from sim.engine import Series, StageSession, step_series
+from sim.engine_kernel import KernelSession
+from sim.plant import PlantParams
 from sim.types import POSE_FIELDS, FloatArray, Pose
 
 _BAND_FRACTION = 0.02
 _MIN_STEP = 1e-9
-_PRESETTLE_S = 0.3
 
 
 def pzt_step_pose(pzt: int, um: float, config: ControllerConfig | None = None) -> Pose:
@@ -47,7 +46,7 @@ class StepMetrics:
     on_target_s: float | None  # first time from which the controller's ONT stays true
 
 
-def _metrics(trace: Trace, start: FloatArray, desired: Pose, tol: Sequence[float]) -> StepMetrics:
+def _metrics(trace: Series, start: FloatArray, desired: Pose, tol: Sequence[float]) -> StepMetrics:
     y = trace.true_pose
     tail = max(1, len(y) // 10)
     final = y[-tail:].mean(axis=0)
@@ -80,7 +79,7 @@ def _metrics(trace: Trace, start: FloatArray, desired: Pose, tol: Sequence[float
 @dataclass(frozen=True)
 class StepRun:
     mode: LoopMode
-    trace: Trace
+    trace: Series
     metrics: StepMetrics
 
 
@@ -94,20 +93,21 @@ def step_run(
     start: Pose | None = None,
 ) -> StepRun:
     """Record the response from rest (or from ``start``, settled for 0.3 s in the same
-    mode) to ``desired`` in one loop mode."""
-    stage = SimulatedStage(params, seed=seed)
-    ctrl = Controller(config)
-    ctrl.set_mode(mode)
-    loop = ClosedLoop(stage, ctrl)
-    if start is not None:
-        ctrl.set_setpoint(start)
-        loop.run(_PRESETTLE_S)
-    t0 = stage.t_s
-    origin = np.array(start if start is not None else stage.readings().true_pose)
-    ctrl.set_setpoint(desired)
-    recorded = loop.record(duration_s, per_servo_period=True)
-    trace = dataclasses.replace(recorded, t_s=recorded.t_s - t0)  # time from the step
-    return StepRun(mode, trace, _metrics(trace, origin, desired, ctrl.config.tolerance))
+    mode) to ``desired`` in one loop mode: ``sim.engine.step_series`` on the simulator."""
+    session = KernelSession(seed, params, config)
+    return step_on(session, desired, mode, duration_s, start)
+
+
+def step_on(
+    session: StageSession,
+    desired: Pose,
+    mode: LoopMode,
+    duration_s: float,
+    start: Pose | None = None,
+) -> StepRun:
+    """The step response in one loop mode on any stage session, with its metrics."""
+    trace, origin = step_series(session, desired, mode, duration_s, start)
+    return StepRun(mode, trace, _metrics(trace, origin, desired, session.tolerance))
 
 
 @dataclass(frozen=True)

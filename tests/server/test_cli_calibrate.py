@@ -16,9 +16,10 @@ from numpy.testing import assert_allclose
 from server.cli import main
 from server.cli.calibration_data import COLUMNS
 from sim.calibration import calibrate, holdout_points, random_design, sweep_design
+from sim.engine_kernel import KernelSession
 from sim.experiments.calibrate import measure
 from sim.models import model_from_dict
-from sim.plant import DEFAULT_STROKE, SimulatedStage
+from sim.plant import DEFAULT_STROKE
 from sim.types import POSE_FIELDS
 
 POSE_KEYS = set(POSE_FIELDS)
@@ -41,7 +42,7 @@ def _error(capsys: pytest.CaptureFixture[str], *argv: str) -> str:
 @pytest.fixture(scope="module")
 def recorded() -> dict[str, np.ndarray]:
     """Pairs measured on the simulated stage: a random design and held-out points."""
-    stage = SimulatedStage(seed=3)
+    stage = KernelSession(seed=3)
     l_fit, pose_fit = measure(stage, random_design(DEFAULT_STROKE, 40, 5), readings=5)
     l_out, pose_out = measure(stage, holdout_points(DEFAULT_STROKE, 15, 6), readings=5)
     return {"l_fit": l_fit, "pose_fit": pose_fit, "l_out": l_out, "pose_out": pose_out}
@@ -210,7 +211,7 @@ def test_group_on_a_csv_is_refused(
 def test_sweep_design_from_a_file_cannot_fit_the_quadratic(
     capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
-    stage = SimulatedStage(seed=1)
+    stage = KernelSession(seed=1)
     l_um, pose = measure(stage, sweep_design(DEFAULT_STROKE, 2.0, 1), readings=2)
     path = _write_csv(tmp_path / "sweeps.csv", l_um, pose)
     assert "use the random design" in _error(capsys, "--from", str(path), "--model", "quadratic")

@@ -10,6 +10,7 @@ from numpy.testing import assert_allclose
 from sim import paper
 from sim.calibration import EQ5, fit, sweep_design
 from sim.controller import ControllerConfig
+from sim.engine_kernel import KernelSession
 from sim.experiments.calibrate import (
     RunSettings,
     calibration_experiment,
@@ -18,13 +19,13 @@ from sim.experiments.calibrate import (
     open_loop_points,
 )
 from sim.experiments.random_points import draw_points, run_loop
-from sim.plant import DEFAULT_STROKE, SimulatedStage
+from sim.plant import DEFAULT_STROKE
 from sim.types import POSE_FIELDS
 
 
 @pytest.mark.parametrize("seed", [1, 2])
 def test_sweeps_recover_eq5_from_the_simulated_stage(seed: int) -> None:
-    stage = SimulatedStage(seed=seed)
+    stage = KernelSession(seed=seed)
     l_um, pose = measure(stage, sweep_design(stage.stroke, 1.0, 1), readings=10)
     f = fit(l_um, pose, "linear")
     z = (f.coefficients - paper.JACOBIAN_EXPERIMENTAL) / f.stderr

@@ -92,9 +92,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             repeats=args.repeats,
             readings=args.readings,
             n_holdout=args.n_holdout,
-            n_table3=args.n,
         )
-        out = calibration_experiment(settings).to_dict()
+        out = calibration_experiment(settings, n_table3=args.n).to_dict()
     if args.save_model:
         Path(args.save_model).write_text(json.dumps(out["fit"]["model"], indent=2) + "\n")
     return out
