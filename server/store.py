@@ -53,6 +53,10 @@ CREATE TABLE IF NOT EXISTS points (
     data TEXT NOT NULL,
     PRIMARY KEY (run_id, loop, idx)
 );
+CREATE TABLE IF NOT EXISTS run_results (
+    run_id INTEGER PRIMARY KEY REFERENCES runs(id),
+    data TEXT NOT NULL
+);
 CREATE TABLE IF NOT EXISTS events (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
     wall_s REAL NOT NULL,
@@ -223,6 +227,17 @@ class Store:
             "INSERT INTO points (run_id, idx, loop, data) VALUES (?, ?, ?, ?)",
             (run_id, idx, loop, json.dumps(data, allow_nan=False)),
         )
+
+    def set_result(self, run_id: int, result: Mapping[str, Any]) -> None:
+        """A finished run's result (a fit, a sweep's curves, step metrics), JSON."""
+        self._write(
+            "INSERT OR REPLACE INTO run_results (run_id, data) VALUES (?, ?)",
+            (run_id, json.dumps(result, allow_nan=False)),
+        )
+
+    def result(self, run_id: int) -> dict[str, Any] | None:
+        rows = self._query("SELECT data FROM run_results WHERE run_id=?", (run_id,))
+        return dict(json.loads(rows[0][0])) if rows else None
 
     def run(self, run_id: int) -> RunRecord | None:
         rows = self._query(

@@ -36,9 +36,10 @@ def _summary(rec: RunRecord, n_points: int) -> dict[str, Any]:
         "id": rec.id,
         "kind": rec.kind,
         "status": rec.status,
-        "n": rec.params["n"],
-        "seed": rec.params["seed"],
-        "loop": rec.params["loop"],
+        "n": rec.params.get("n"),
+        "seed": rec.params.get("seed"),
+        "loop": rec.params.get("loop"),
+        "params": rec.params,
         "source": rec.source,
         "created_s": rec.created_s,
         "finished_s": rec.finished_s,
@@ -62,11 +63,10 @@ _BUSY: dict[int | str, dict[str, Any]] = {
 
 @router.post("", response_model=RunCreatedOut, status_code=201, responses=_BUSY)
 def start_run(body: RunIn, runs: RunsDep, client: ClientDep) -> RunCreatedOut:
-    """Start a run of ``n`` random reachable points (Tables II/III) on the live stage."""
-    params = RunParams(
-        n=body.n, seed=body.seed, loop=body.loop, settle_timeout_s=body.settle_timeout_s
-    )
-    return RunCreatedOut(id=runs.start(params, client))
+    """Start a run of one protocol (random_points, sweep, step, calibrate) on the live stage."""
+    fields = body.model_dump(exclude={"desired"})
+    desired = None if body.desired is None else tuple(body.desired.pose())
+    return RunCreatedOut(id=runs.start(RunParams(**fields, desired=desired), client))
 
 
 @router.get("", response_model=list[RunSummaryOut])
@@ -88,6 +88,7 @@ def get_run(run_id: RunId, store: StoreDep) -> dict[str, Any]:
         "mean_abs_error": means["measured"],
         "mean_true_abs_error": means["true"],
         "paper_mean_abs_error": paper_means,
+        "result": store.result(run_id),
     }
 
 
@@ -145,8 +146,8 @@ def csv_with_metadata(store: Store, rec: RunRecord) -> str:
     started = datetime.datetime.fromtimestamp(rec.created_s, datetime.UTC)
     meta = {
         "run_id": rec.id,
-        "seed": rec.params["seed"],
-        "loops": rec.params["loop"],
+        "seed": rec.params.get("seed"),
+        "loops": rec.params.get("loop"),
         "started_utc": started.isoformat(timespec="seconds"),
         "stage": _stage_of(store, rec.created_s),
     }

@@ -7,9 +7,9 @@ the workspace cannot reach is a 409 decided by the loop.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 from sim.types import Pose
 
@@ -65,14 +65,56 @@ class LoopIn(_Strict):
     mode: LoopName
 
 
-class RunIn(_Strict):
-    """The Tables II/III protocol: ``n`` random reachable points, per loop mode."""
+_RUN_FIELDS: dict[str, frozenset[str]] = {
+    "random_points": frozenset({"n", "seed", "loop", "settle_timeout_s"}),
+    "sweep": frozenset({"pzt", "stroke_um", "step_um", "settle_s", "readings"}),
+    "step": frozenset({"desired", "loop", "duration_s", "seed"}),
+    "calibrate": frozenset({"design", "model", "seed", "n_design", "step_um", "repeats",
+                            "readings", "n_holdout", "settle_s"}),
+}  # fmt: skip
 
-    kind: Literal["random_points"] = "random_points"
+
+class RunIn(_Strict):
+    """A run of one of the paper's protocols on the live stage, by ``kind``:
+
+    - ``random_points`` (Tables II/III): ``n`` random reachable points, per loop mode;
+    - ``sweep`` (Figure 5): PZT ``pzt`` over 0…``stroke_um`` in ``step_um`` steps, open loop;
+    - ``step``: the response to ``desired`` from rest, recorded ``duration_s``, per loop;
+    - ``calibrate``: a ``design`` (sweeps, random) fitted with ``model`` (linear, quadratic)
+      and validated on ``n_holdout`` held-out points.
+
+    A field another kind reads is refused (422), so nothing asked for is silently ignored.
+    """
+
+    kind: Literal["random_points", "sweep", "step", "calibrate"] = "random_points"
     n: Annotated[int, Field(ge=1, le=100), Integral] = 11
     seed: Annotated[int, Field(ge=0, le=2**31 - 1), Integral] = 1
     loop: Literal["open", "closed", "both"] = "both"
     settle_timeout_s: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 5.0
+    pzt: Annotated[int, Field(ge=1, le=3), Integral] = 1
+    stroke_um: Annotated[float, Field(gt=0, le=MAX_UM, allow_inf_nan=False)] = 10.0
+    step_um: Annotated[float, Field(ge=0.1, le=10, allow_inf_nan=False)] = 1.0
+    settle_s: Annotated[float, Field(ge=0, le=2, allow_inf_nan=False)] = 0.05
+    readings: Annotated[int, Field(ge=1, le=200), Integral] = 20
+    desired: PoseIn | None = None
+    duration_s: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] = 0.3
+    design: Literal["sweeps", "random"] = "sweeps"
+    model: Literal["linear", "quadratic"] = "linear"
+    n_design: Annotated[int, Field(ge=12, le=500), Integral] = 60
+    repeats: Annotated[int, Field(ge=1, le=10), Integral] = 2
+    n_holdout: Annotated[int, Field(ge=1, le=500), Integral] = 40
+
+    @model_validator(mode="after")
+    def _fields_of_the_kind(self) -> RunIn:
+        foreign = sorted(self.model_fields_set - _RUN_FIELDS[self.kind] - {"kind"})
+        if foreign:
+            raise ValueError(f"a {self.kind} run does not take {', '.join(foreign)}")
+        if self.kind == "step" and self.desired is None:
+            raise ValueError("a step run needs desired {x_um, y_um, gamma_urad}")
+        if self.kind == "calibrate" and self.design == "sweeps" and self.model == "quadratic":
+            raise ValueError("single-PZT sweeps cannot identify the quadratic model's cross"
+                             " terms: use the random design")  # fmt: skip
+        return self
 
 
 # --- responses -------------------------------------------------------------------
@@ -222,24 +264,29 @@ class RunCreatedOut(BaseModel):
 
 
 class RunPointOut(BaseModel):
-    loop: LoopName
+    """A point of a run: Table II's row for random_points; a measured pair (target_um,
+    l_um, pose) for sweep and calibrate; a loop's step metrics for step."""
+
+    model_config = ConfigDict(extra="allow")
+    loop: str = Field(description="the series: open, closed, sweep, design or holdout")
     idx: int
-    desired: PoseOut
-    measured: PoseOut | None
-    true: PoseOut | None
-    abs_error: PoseOut | None
-    true_abs_error: PoseOut | None
-    settled: bool
-    t_s: float
+    desired: PoseOut | None = None
+    measured: PoseOut | None = None
+    true: PoseOut | None = None
+    abs_error: PoseOut | None = None
+    true_abs_error: PoseOut | None = None
+    settled: bool | None = None
+    t_s: float | None = None
 
 
 class RunSummaryOut(BaseModel):
     id: int
     kind: str
     status: Literal["running", "completed", "cancelled", "failed", "interrupted"]
-    n: int
-    seed: int
-    loop: Literal["open", "closed", "both"]
+    n: int | None = Field(description="random_points: points per loop mode")
+    seed: int | None
+    loop: Literal["open", "closed", "both"] | None
+    params: dict[str, Any] = Field(description="the run's parameters as requested")
     source: str
     created_s: float
     finished_s: float | None
@@ -252,3 +299,4 @@ class RunOut(RunSummaryOut):
     mean_abs_error: dict[str, PoseOut] = Field(description="per loop mode, measured")
     mean_true_abs_error: dict[str, PoseOut] = Field(description="per loop mode, true")
     paper_mean_abs_error: dict[str, PoseOut] = Field(description="the paper's Table III")
+    result: dict[str, Any] | None = Field(description="the protocol's result once finished")
