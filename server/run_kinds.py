@@ -7,12 +7,12 @@ JSON-ready result the store keeps beside the run's points and its HDF5 trace.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 
-from sim.calibration import pose_dict
 from sim.controller import LoopMode
 from sim.engine import (
     CalibrationSettings,
@@ -21,6 +21,7 @@ from sim.engine import (
     StageSession,
     mean_abs_error,
     measure,
+    pose_dict,
     run_calibration,
     visit_points,
 )
@@ -50,7 +51,7 @@ class RunParams:
     settle_s: float = 0.05
     readings: int = 20
     # step: to desired (x µm, y µm, γ µrad), recorded for duration_s
-    desired: tuple[float, float, float] | None = None
+    desired: Sequence[float] | None = None
     duration_s: float = 0.3
     # calibrate (sim.calibration's designs and models)
     design: str = "sweeps"

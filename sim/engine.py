@@ -98,7 +98,7 @@ def _quiet(series: str, idx: int, n: int, record: dict[str, Any]) -> None:
     """No progress reporting (the CLI's default)."""
 
 
-def pose_dict(p: Sequence[float] | None) -> dict[str, float] | None:
+def pose_dict(p: Sequence[float] | FloatArray | None) -> dict[str, float] | None:
     fields = ("x_um", "y_um", "gamma_urad")
     return None if p is None else dict(zip(fields, (float(v) for v in p), strict=True))
 
@@ -199,7 +199,7 @@ def measure(
         if any(r.measured is None for r in rs):
             raise ValueError("the stage gives no probe readings: nothing to measure the pose")
         l_rows.append(np.mean([r.strain_um for r in rs], axis=0))
-        pose_rows.append(np.mean([r.measured for r in rs], axis=0))
+        pose_rows.append(np.mean([r.measured for r in rs if r.measured is not None], axis=0))
         record = {"target_um": l_um.tolist(), "l_um": l_rows[-1].tolist(),
                   "pose": pose_dict(pose_rows[-1])}  # fmt: skip
         on_point(series, idx, len(targets), record)

@@ -65,7 +65,7 @@ _BUSY: dict[int | str, dict[str, Any]] = {
 def start_run(body: RunIn, runs: RunsDep, client: ClientDep) -> RunCreatedOut:
     """Start a run of one protocol (random_points, sweep, step, calibrate) on the live stage."""
     fields = body.model_dump(exclude={"desired"})
-    desired = None if body.desired is None else tuple(body.desired.pose())
+    desired = None if body.desired is None else body.desired.pose()
     return RunCreatedOut(id=runs.start(RunParams(**fields, desired=desired), client))
 
 

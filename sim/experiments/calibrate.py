@@ -69,7 +69,9 @@ class CalibrationRun:
             "open_loop": {
                 name: {
                     "mean_abs_error": pose_dict(s.mean_abs_error),
-                    "mean_true_abs_error": pose_dict(s.mean_true_abs_error),
+                    "mean_true_abs_error": None
+                    if s.mean_true_abs_error is None
+                    else pose_dict(s.mean_true_abs_error),
                     "n_points": len(s.points),
                 }
                 for name, s in self.open_loop.items()

@@ -8,7 +8,7 @@ absolute errors per DOF are Table III's numbers.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -16,7 +16,7 @@ import numpy as np
 
 from sim import paper
 from sim.controller import ControllerConfig, LoopMode
-from sim.engine import PointSettings, PoseMap, visit_points
+from sim.engine import PointSettings, PoseMap, StageSession, visit_points
 from sim.engine_kernel import KernelSession
 from sim.linear import LinearKinematics
 from sim.plant import DEFAULT_STROKE, PlantParams
@@ -54,14 +54,16 @@ class PointResult:
 
     desired: Pose
     measured: Pose
-    true: Pose
+    true: Pose | None  # None on hardware: only a simulator knows the truth
 
     @property
     def abs_error(self) -> Pose:
         return Pose(*np.abs(np.subtract(self.measured, self.desired)).tolist())
 
     @property
-    def true_abs_error(self) -> Pose:
+    def true_abs_error(self) -> Pose | None:
+        if self.true is None:
+            return None
         return Pose(*np.abs(np.subtract(self.true, self.desired)).tolist())
 
 
@@ -71,7 +73,7 @@ class LoopSummary:
 
     points: tuple[PointResult, ...]
     mean_abs_error: Pose
-    mean_true_abs_error: Pose
+    mean_true_abs_error: Pose | None
 
 
 def summarize(points: Sequence[PointResult]) -> LoopSummary:
@@ -79,8 +81,9 @@ def summarize(points: Sequence[PointResult]) -> LoopSummary:
     if not points:
         raise ValueError("no points to summarize")
     meas = np.mean([p.abs_error for p in points], axis=0)
-    true = np.mean([p.true_abs_error for p in points], axis=0)
-    return LoopSummary(tuple(points), Pose(*meas.tolist()), Pose(*true.tolist()))
+    errors = [e for e in (p.true_abs_error for p in points) if e is not None]
+    truth = Pose(*np.mean(errors, axis=0).tolist()) if len(errors) == len(points) else None
+    return LoopSummary(tuple(points), Pose(*meas.tolist()), truth)
 
 
 def run_loop(
@@ -90,19 +93,26 @@ def run_loop(
     params: PlantParams | None = None,
     config: ControllerConfig | None = None,
     settle_s: float = DEFAULT_SETTLE_S,
+    session: StageSession | None = None,
 ) -> LoopSummary:
-    """Visit the points in order on a fresh stage (from rest) in one loop mode: the
-    engine's protocol (``sim.engine.visit_points``) on the compiled stepper."""
-    session = KernelSession(seed, params, config)
+    """Visit the points in order in one loop mode: the engine's protocol
+    (``sim.engine.visit_points``) on ``session``, by default a fresh simulated stage
+    from rest on the compiled stepper."""
+    if session is None:
+        session = KernelSession(seed, params, config)
     records = visit_points(session, points, mode, PointSettings(settle_s=settle_s))
     return summarize([_point(r) for r in records])
 
 
 def _point(record: dict[str, Any]) -> PointResult:
-    def pose(key: str) -> Pose:
-        return Pose(*(float(v) for v in record[key].values()))
+    def pose(key: str) -> Pose | None:
+        d = record[key]
+        return None if d is None else Pose(*(float(v) for v in d.values()))
 
-    return PointResult(pose("desired"), pose("measured"), pose("true"))
+    desired, measured = pose("desired"), pose("measured")
+    if desired is None or measured is None:
+        raise ValueError("the stage gives no probe readings: Table III needs them")
+    return PointResult(desired, measured, pose("true"))
 
 
 @dataclass(frozen=True)
@@ -121,7 +131,9 @@ class RandomPointsResult:
         }
 
 
-def _pose_dict(p: Pose) -> dict[str, float]:
+def _pose_dict(p: Pose | None) -> dict[str, float] | None:
+    if p is None:
+        return None
     return dict(zip(POSE_FIELDS, (float(v) for v in p), strict=True))
 
 
@@ -148,12 +160,15 @@ def random_points(
     params: PlantParams | None = None,
     config: ControllerConfig | None = None,
     settle_s: float = DEFAULT_SETTLE_S,
+    sessions: Callable[[], StageSession] | None = None,
 ) -> RandomPointsResult:
-    """Tables II/III's protocol: the same N points in every requested loop mode."""
+    """Tables II/III's protocol: the same N points in every requested loop mode (on
+    ``sessions()``, e.g. a GCS stage, instead of a fresh simulated stage per mode)."""
     cfg = config if config is not None else ControllerConfig()
     points = draw_points(n, seed, LinearKinematics(cfg.jacobian), cfg.stroke)
     results: dict[str, LoopSummary] = {
-        m: run_loop(points, m, seed, params, cfg, settle_s) for m in loops
+        m: run_loop(points, m, seed, params, cfg, settle_s, sessions() if sessions else None)
+        for m in loops
     }
     return RandomPointsResult(seed, n, n * settle_s * len(loops), results)
 

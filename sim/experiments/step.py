@@ -12,7 +12,7 @@ pose, which in open loop holds the Jacobian's error.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -159,9 +159,15 @@ def step(
     um: float | None = None,
     start: Pose | None = None,
     config: ControllerConfig | None = None,
+    sessions: Callable[[], StageSession] | None = None,
 ) -> StepResult:
-    """The step response in each loop mode (pzt/um only label a PZT step)."""
+    """The step response in each loop mode (pzt/um only label a PZT step); on
+    ``sessions()`` (e.g. a GCS stage, from rest or ``start``) instead of the simulator."""
     if not (np.isfinite(duration_s) and duration_s > 0):
         raise ValueError("require duration_s > 0")
+    if sessions is not None:
+        origin = start if start is not None else Pose(0.0, 0.0, 0.0)
+        runs = tuple(step_on(sessions(), desired, m, duration_s, origin) for m in loops)
+        return StepResult(desired, pzt, um, duration_s, runs, start)
     runs = tuple(step_run(desired, m, duration_s, seed, None, config, start) for m in loops)
     return StepResult(desired, pzt, um, duration_s, runs, start)

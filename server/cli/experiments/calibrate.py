@@ -17,8 +17,10 @@ from typing import Any
 
 import numpy as np
 
+from server.cli.stage_session import add_stage_arguments, sessions
 from sim import paper
 from sim.calibration import DESIGNS, calibrate, split
+from sim.engine import run_calibration
 from sim.experiments.calibrate import RunSettings, calibration_experiment
 from sim.models import MODEL_KINDS
 from sim.types import POSE_FIELDS
@@ -31,6 +33,7 @@ _ROWS = ("x", "y", "γ")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_stage_arguments(parser)
     parser.add_argument("--design", choices=DESIGNS, default="sweeps", help="default sweeps")
     parser.add_argument("--model", choices=MODEL_KINDS, default="linear", help="default linear")
     parser.add_argument("--seed", type=int, default=1, help="stage noise, design, points")
@@ -78,8 +81,26 @@ def _from_file(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
+def _on_stage(args: argparse.Namespace, settings: RunSettings) -> dict[str, Any]:
+    """On the simulator (with Table III's open loop) or a GCS stage (the fit only)."""
+    with sessions(args) as factory:
+        if factory is None:
+            return calibration_experiment(settings, n_table3=args.n).to_dict()
+        cal = run_calibration(factory(), settings)
+    return {
+        "source": args.stage,
+        "address": args.gcs_address,
+        "design": settings.design,
+        "seed": settings.seed,
+        **cal.to_dict(),
+        "paper_jacobian": paper.JACOBIAN_EXPERIMENTAL.tolist(),
+    }
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     _check(args)
+    if args.from_file and args.stage != "sim":
+        raise ValueError("--from fits a file: it takes no --stage")
     if args.from_file:
         out = _from_file(args)
     else:
@@ -93,7 +114,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             readings=args.readings,
             n_holdout=args.n_holdout,
         )
-        out = calibration_experiment(settings, n_table3=args.n).to_dict()
+        out = _on_stage(args, settings)
     if args.save_model:
         Path(args.save_model).write_text(json.dumps(out["fit"]["model"], indent=2) + "\n")
     return out
@@ -129,7 +150,11 @@ def _pose_table(title: str, rows: dict[str, dict[str, float]]) -> list[str]:
 
 def render(result: dict[str, Any]) -> str:
     fit = result["fit"]
-    where = result["file"] if result["source"] == "file" else f"{result['design']} design, sim"
+    where = (
+        result["file"]
+        if result["source"] == "file"
+        else f"{result['design']} design, {result['source']}"
+    )
     lines = [f"{fit['model']['kind']} model fitted to {fit['n_points']} points ({where})", ""]
     lines += _coefficients(fit)
     rms = fit["residual_rms"]

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from typing import Any
 
+from server.cli.stage_session import add_stage_arguments, sessions
 from sim import paper
 from sim.controller import LoopMode
 from sim.experiments.random_points import DEFAULT_SETTLE_S, random_points
@@ -23,6 +25,7 @@ _UNITS = {"x_um": "µm", "y_um": "µm", "gamma_urad": "µrad"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_stage_arguments(parser)
     parser.add_argument("--n", type=int, default=11, help="number of points (default 11)")
     parser.add_argument("--seed", type=int, default=1, help="points and noise seed (default 1)")
     parser.add_argument("--loop", choices=tuple(_LOOPS), default="both", help="default both")
@@ -43,8 +46,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if not args.settle_s > 0:
         raise ValueError("--settle-s must be positive")
     start = time.perf_counter()
-    result = random_points(args.n, args.seed, _LOOPS[args.loop], settle_s=args.settle_s)
+    with sessions(args) as factory:
+        result = random_points(
+            args.n, args.seed, _LOOPS[args.loop], settle_s=args.settle_s, sessions=factory
+        )
     out = result.to_dict()
+    out["stage"] = args.stage
     out["wall_s"] = time.perf_counter() - start
     if args.plot:
         from server.cli.plot_points import plot_points  # matplotlib: optional, slow to import
@@ -86,7 +93,8 @@ def render(result: dict[str, Any]) -> str:
         row = f"{f.split('_')[0] + ' (' + _UNITS[f] + ')':26}"
         for mode, loop in loops.items():
             ref = paper.TABLE3_MEAN_ABS_ERROR[mode][f]
-            ours, true = loop["mean_abs_error"][f], loop["mean_true_abs_error"][f]
+            truth = loop["mean_true_abs_error"]
+            ours, true = loop["mean_abs_error"][f], math.nan if truth is None else truth[f]
             row += f"{ours:14.3f}{true:14.4f}{ref:14.2f}"
         lines.append(row)
     lines.append(

@@ -6,6 +6,7 @@ import argparse
 from typing import Any
 
 from server.cli.plot_step import plot_step
+from server.cli.stage_session import add_stage_arguments, sessions
 from sim.controller import LoopMode
 from sim.experiments.step import pzt_step_pose, step
 from sim.types import POSE_FIELDS, Pose
@@ -21,6 +22,7 @@ _LOOPS: dict[str, tuple[LoopMode, ...]] = {
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_stage_arguments(parser)
     parser.add_argument("--pzt", type=int, choices=(1, 2, 3), help="step this PZT alone")
     parser.add_argument("--um", type=float, help="to this extension, µm (with --pzt)")
     parser.add_argument("--x-um", type=float, help="pose step: x, µm")
@@ -55,10 +57,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if not 0 < args.duration_s <= 10:
         raise ValueError("--duration-s must be in (0, 10]")
     start = None if args.start is None else Pose(*args.start)
-    result = step(
-        _desired(args), _LOOPS[args.loop], args.duration_s, args.seed, args.pzt, args.um, start
-    )
+    with sessions(args) as factory:
+        result = step(
+            _desired(args), _LOOPS[args.loop], args.duration_s, args.seed, args.pzt, args.um,
+            start, sessions=factory,
+        )  # fmt: skip
     out = result.to_dict()
+    out["stage"] = args.stage
     if args.plot:
         out["plot"] = str(plot_step(out, args.plot))
     return out
