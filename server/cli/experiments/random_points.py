@@ -51,7 +51,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             args.n, args.seed, _LOOPS[args.loop], settle_s=args.settle_s, sessions=factory
         )
     out = result.to_dict()
-    out["stage"] = args.stage
+    if args.stage != "sim":  # the simulator's keys stay as they were
+        out["stage"] = args.stage
     out["wall_s"] = time.perf_counter() - start
     if args.plot:
         from server.cli.plot_points import plot_points  # matplotlib: optional, slow to import

@@ -63,7 +63,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             start, sessions=factory,
         )  # fmt: skip
     out = result.to_dict()
-    out["stage"] = args.stage
+    if args.stage != "sim":  # the simulator's keys stay as they were
+        out["stage"] = args.stage
     if args.plot:
         out["plot"] = str(plot_step(out, args.plot))
     return out
