@@ -5,13 +5,18 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 CHROMIUM := /usr/bin/chromium
 
-.PHONY: run test lint typecheck bench browser clean
+.PHONY: run test lint typecheck bench browser clean kernels
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[dev]'
 	touch $(STAMP)
+
+# The plant's kernels, compiled ahead of time once per source change (sim/plant/aot.py);
+# done here so no test or first tick pays for it.
+kernels: $(STAMP)
+	$(BIN)/python -c "import sim.plant"
 
 # Browser tests drive Debian's Chromium; install it when missing and we may (root).
 browser:
@@ -22,7 +27,7 @@ browser:
 	  else echo "chromium missing and not root: browser tests will skip (CI requires them)"; fi; \
 	fi
 
-run: $(STAMP)
+run: $(STAMP) kernels
 	$(BIN)/microstage serve
 
 lint: $(STAMP)
@@ -33,7 +38,7 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
-test: $(STAMP) browser lint typecheck
+test: $(STAMP) browser lint typecheck kernels
 	$(BIN)/pytest
 
 bench: $(STAMP)

@@ -21,7 +21,7 @@ def test_the_stream_yields_states_and_keeps_the_events(client: Client) -> None:
     moves = [e for e in states.events if e.kind == "move"]
     assert moves
     assert moves[-1].data["move_id"] == moved.move_id
-    assert moves[-1].source.startswith("rest:pytest-client")  # the X-Client header
+    assert moves[-1].source.startswith("script:127.0.0.1#pytest-client")  # X-Client named
 
 
 def test_the_stream_is_an_iterator(client: Client) -> None:

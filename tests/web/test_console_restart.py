@@ -64,9 +64,17 @@ def test_server_restart_under_an_open_page(browser: Any, restartable: tuple[Path
             # The chart holds the new server's clock only: nothing from before the restart.
             t_after = page.evaluate("() => window.consoleUi.chart.t[0]")
             assert t_after < t_before
-            expect(page.get_by_label("Event log", exact=True).locator("li").first).to_contain_text(
-                "server started"
+            # Newest first: the new start comes before the old stop (a 3D view reconnecting
+            # may log its own viser_open above both).
+            log_items = page.get_by_label("Event log", exact=True).locator("li")
+            started = log_items.filter(has_text="server started").first
+            expect(started).to_be_visible()
+            walls = log_items.evaluate_all(
+                "els => els.map(e => [e.textContent, Number(e.dataset.wall)])"
             )
+            t_start = max(w for text, w in walls if "server started" in text)
+            t_stop = max(w for text, w in walls if "server stopped" in text)
+            assert t_start > t_stop
             r = httpx.post(f"{url}/api/move", json={"x_um": 1, "y_um": 0, "gamma_urad": -380})
             assert r.status_code == 200
             expect(page.locator("#sp-x")).to_have_text("1.000")
