@@ -109,7 +109,7 @@ class LoopSession:
 
     def read(self) -> Reading:
         s = self._raise_if_stopped()
-        return Reading(s.t_s, s.measured, s.true, s.strain_um, s.on_target)
+        return Reading(s.t_s, s.measured, s.true, s.strain_um, s.on_target, s.mode)
 
     def record(self, t_s: float) -> Series:
         """The loop's recorder over the next t_s: a row per tick."""

@@ -439,6 +439,8 @@ class ControlLoop:
             self._queue.put(SetMode(mode))
         self._announce_control(took, None, source, forced=False)
         self.bus.publish("loop", source, mode=mode)
+        if self.running:  # answer once applied: a state read after the switch shows it
+            self.wait_until(lambda snap: snap.mode == mode or snap.fault is not None, 0.1)
 
     def halt(self, source: str) -> None:
         """Stop where the stage is, now, from any thread. Always accepted; motion is refused

@@ -51,6 +51,11 @@ class Reading(NamedTuple):
     true: Pose | None
     strain_um: Triple
     on_target: bool
+    mode: LoopMode | None = None  # the loop mode it was taken in, where the session knows
+
+
+class ModeMismatchError(RuntimeError):
+    """A point taken in another loop mode than its series': storing it would mislabel it."""
 
 
 @dataclass(frozen=True)
@@ -152,6 +157,10 @@ def visit_points(
         if how.settle_s > 0:
             session.dwell(how.settle_s)
         r = session.read()
+        if r.mode is not None and r.mode != mode:  # Table III must not mix the two loops
+            raise ModeMismatchError(
+                f"point {idx} of the {mode}-loop series was taken in {r.mode} loop"
+            )
         record = point_record(desired, r, settled and (r.on_target or not how.wait_on_target))
         on_point(mode, idx, len(points), record)
         records.append(record)

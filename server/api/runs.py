@@ -8,17 +8,19 @@ import io
 from typing import Annotated, Any
 
 from fastapi import APIRouter, HTTPException, Path
-from fastapi.responses import FileResponse, PlainTextResponse
+from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse
 
 from server.api.deps import ClientDep, RunsDep, StoreDep
 from server.api.schemas import (
     AckOut,
+    CalibrateRunIn,
     ErrorOut,
     PoseOut,
     RunCreatedOut,
     RunIn,
     RunOut,
     RunSummaryOut,
+    StepRunIn,
 )
 from server.run_trace import trace_path
 from server.runs import RunParams, mean_abs_errors
@@ -64,8 +66,15 @@ _BUSY: dict[int | str, dict[str, Any]] = {
 @router.post("", response_model=RunCreatedOut, status_code=201, responses=_BUSY)
 def start_run(body: RunIn, runs: RunsDep, client: ClientDep) -> RunCreatedOut:
     """Start a run of one protocol (random_points, sweep, step, calibrate) on the live stage."""
+    if isinstance(body, CalibrateRunIn) and body.design == "sweeps" and body.model == "quadratic":
+        why = (
+            "single-PZT sweeps cannot identify the quadratic model's cross terms: use design random"
+        )
+        return JSONResponse(  # type: ignore[return-value]
+            {"detail": why, "error": "DesignCannotIdentify", "violations": []}, status_code=409
+        )
     fields = body.model_dump(exclude={"desired"})
-    desired = None if body.desired is None else body.desired.pose()
+    desired = body.desired.pose() if isinstance(body, StepRunIn) else None
     return RunCreatedOut(id=runs.start(RunParams(**fields, desired=desired), client))
 
 

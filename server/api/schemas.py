@@ -9,7 +9,14 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+)
 
 from sim.types import Pose
 
@@ -65,56 +72,71 @@ class LoopIn(_Strict):
     mode: LoopName
 
 
-_RUN_FIELDS: dict[str, frozenset[str]] = {
-    "random_points": frozenset({"n", "seed", "loop", "settle_timeout_s"}),
-    "sweep": frozenset({"pzt", "stroke_um", "step_um", "settle_s", "readings"}),
-    "step": frozenset({"desired", "loop", "duration_s", "seed"}),
-    "calibrate": frozenset({"design", "model", "seed", "n_design", "step_um", "repeats",
-                            "readings", "n_holdout", "settle_s"}),
-}  # fmt: skip
+Seed = Annotated[int, Field(ge=0, le=2**31 - 1), Integral]
+Readings = Annotated[int, Field(ge=1, le=200), Integral]
+SettleS = Annotated[float, Field(ge=0, le=2, allow_inf_nan=False)]
+StepUm = Annotated[float, Field(ge=0.1, le=10, allow_inf_nan=False)]
 
 
-class RunIn(_Strict):
-    """A run of one of the paper's protocols on the live stage, by ``kind``:
+class RandomPointsRunIn(_Strict):
+    """Tables II/III: ``n`` random reachable points, per loop mode."""
 
-    - ``random_points`` (Tables II/III): ``n`` random reachable points, per loop mode;
-    - ``sweep`` (Figure 5): PZT ``pzt`` over 0…``stroke_um`` in ``step_um`` steps, open loop;
-    - ``step``: the response to ``desired`` from rest, recorded ``duration_s``, per loop;
-    - ``calibrate``: a ``design`` (sweeps, random) fitted with ``model`` (linear, quadratic)
-      and validated on ``n_holdout`` held-out points.
-
-    A field another kind reads is refused (422), so nothing asked for is silently ignored.
-    """
-
-    kind: Literal["random_points", "sweep", "step", "calibrate"] = "random_points"
+    kind: Literal["random_points"] = "random_points"
     n: Annotated[int, Field(ge=1, le=100), Integral] = 11
-    seed: Annotated[int, Field(ge=0, le=2**31 - 1), Integral] = 1
+    seed: Seed = 1
     loop: Literal["open", "closed", "both"] = "both"
     settle_timeout_s: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 5.0
+
+
+class SweepRunIn(_Strict):
+    """Figure 5: PZT ``pzt`` over 0…``stroke_um`` in ``step_um`` steps, open loop."""
+
+    kind: Literal["sweep"]
     pzt: Annotated[int, Field(ge=1, le=3), Integral] = 1
     stroke_um: Annotated[float, Field(gt=0, le=MAX_UM, allow_inf_nan=False)] = 10.0
-    step_um: Annotated[float, Field(ge=0.1, le=10, allow_inf_nan=False)] = 1.0
-    settle_s: Annotated[float, Field(ge=0, le=2, allow_inf_nan=False)] = 0.05
-    readings: Annotated[int, Field(ge=1, le=200), Integral] = 20
-    desired: PoseIn | None = None
+    step_um: StepUm = 1.0
+    settle_s: SettleS = 0.05
+    readings: Readings = 20
+
+
+class StepRunIn(_Strict):
+    """The response to ``desired`` from rest, recorded for ``duration_s``, per loop mode."""
+
+    kind: Literal["step"]
+    desired: PoseIn
+    loop: Literal["open", "closed", "both"] = "both"
     duration_s: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] = 0.3
+    seed: Seed = 1
+
+
+class CalibrateRunIn(_Strict):
+    """A ``design`` (sweeps, random) fitted with ``model`` and validated on held-out points."""
+
+    kind: Literal["calibrate"]
     design: Literal["sweeps", "random"] = "sweeps"
     model: Literal["linear", "quadratic"] = "linear"
+    seed: Seed = 1
     n_design: Annotated[int, Field(ge=12, le=500), Integral] = 60
+    step_um: StepUm = 1.0
     repeats: Annotated[int, Field(ge=1, le=10), Integral] = 2
+    readings: Readings = 20
     n_holdout: Annotated[int, Field(ge=1, le=500), Integral] = 40
+    settle_s: SettleS = 0.05
 
-    @model_validator(mode="after")
-    def _fields_of_the_kind(self) -> RunIn:
-        foreign = sorted(self.model_fields_set - _RUN_FIELDS[self.kind] - {"kind"})
-        if foreign:
-            raise ValueError(f"a {self.kind} run does not take {', '.join(foreign)}")
-        if self.kind == "step" and self.desired is None:
-            raise ValueError("a step run needs desired {x_um, y_um, gamma_urad}")
-        if self.kind == "calibrate" and self.design == "sweeps" and self.model == "quadratic":
-            raise ValueError("single-PZT sweeps cannot identify the quadratic model's cross"
-                             " terms: use the random design")  # fmt: skip
-        return self
+
+def _run_kind(value: Any) -> str:
+    """The tag of a run body; a body without ``kind`` is the paper's random-points run."""
+    kind = value.get("kind", "random_points") if isinstance(value, dict) else value.kind
+    return kind if isinstance(kind, str) else "random_points"
+
+
+RunIn = Annotated[
+    Annotated[RandomPointsRunIn, Tag("random_points")]
+    | Annotated[SweepRunIn, Tag("sweep")]
+    | Annotated[StepRunIn, Tag("step")]
+    | Annotated[CalibrateRunIn, Tag("calibrate")],
+    Discriminator(_run_kind),
+]
 
 
 # --- responses -------------------------------------------------------------------

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from fastapi import FastAPI
@@ -43,3 +45,14 @@ def live_url(tmp_path: Path) -> Iterator[str]:
     app = create_app(Settings(data_dir=tmp_path, view3d=False, realtime=False))
     with serve_in_thread(app) as url:
         yield url
+
+
+def wait_run_finished(client: TestClient, run_id: int, timeout_s: float = 120.0) -> dict[str, Any]:
+    """Poll ``GET /api/runs/{id}`` until the run is no longer running; its last answer."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        body: dict[str, Any] = client.get(f"/api/runs/{run_id}").json()
+        if body["status"] != "running":
+            return body
+        assert time.monotonic() < deadline, body
+        time.sleep(0.02)

@@ -4,7 +4,6 @@ virtual clock) and over TCP on the GCS emulator (through the CLI, real time)."""
 from __future__ import annotations
 
 import json
-import time
 from typing import Any
 
 import numpy as np
@@ -13,25 +12,16 @@ from fastapi.testclient import TestClient
 
 from server.cli import main
 from sim import paper
+from tests.server.conftest import wait_run_finished
 from tests.server.gcs_fixtures import running_emulator
 
 FIELDS = ("x_um", "y_um", "gamma_urad")
 
 
-def _finished(client: TestClient, run_id: int, timeout_s: float = 120.0) -> dict[str, Any]:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        body: dict[str, Any] = client.get(f"/api/runs/{run_id}").json()
-        if body["status"] != "running":
-            return body
-        assert time.monotonic() < deadline, body
-        time.sleep(0.02)
-
-
 def _run(client: TestClient, **body: Any) -> dict[str, Any]:
     r = client.post("/api/runs", json=body)
     assert r.status_code == 201, r.text
-    done = _finished(client, r.json()["id"])
+    done = wait_run_finished(client, r.json()["id"])
     assert done["status"] == "completed", done["message"]
     assert done["params"]["kind"] == body["kind"]
     return done
@@ -76,19 +66,22 @@ def test_calibrate_run_stores_a_fit_with_its_held_out_validation(client: TestCli
 
 
 @pytest.mark.parametrize(
-    ("body", "reason"),
+    ("body", "status", "reason"),
     [
-        ({"kind": "step"}, "needs desired"),
-        ({"kind": "random_points", "pzt": 2}, "does not take pzt"),
-        ({"kind": "sweep", "pzt": 4}, "less than or equal to 3"),
-        ({"kind": "calibrate", "model": "quadratic"}, "random design"),
-        ({"kind": "dance"}, "random_points"),
+        ({"kind": "step"}, 422, "desired"),
+        ({"kind": "random_points", "pzt": 2}, 422, "pzt"),
+        ({"kind": "sweep", "pzt": 4}, 422, "less than or equal to 3"),
+        ({"kind": "calibrate", "model": "quadratic"}, 409, "design random"),
+        ({"kind": "dance"}, 422, "random_points"),
     ],
 )
-def test_bad_runs_are_refused(client: TestClient, body: dict[str, Any], reason: str) -> None:
+def test_bad_runs_are_refused(
+    client: TestClient, body: dict[str, Any], status: int, reason: str
+) -> None:
     r = client.post("/api/runs", json=body)
-    assert r.status_code == 422
+    assert r.status_code == status
     assert reason in r.text
+    assert client.get("/api/runs").json() == []  # nothing was started
 
 
 # --- over TCP, on the emulator ------------------------------------------------------

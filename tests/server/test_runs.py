@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import io
-import time
 from typing import Any
 
 import numpy as np
@@ -16,25 +15,16 @@ from server.loop import ControlLoop
 from sim import paper
 from sim.experiments.random_points import draw_points
 from sim.linear import LinearKinematics
+from tests.server.conftest import wait_run_finished
 
 FIELDS = ("x_um", "y_um", "gamma_urad")
-
-
-def _wait_finished(client: TestClient, run_id: int, timeout_s: float = 60.0) -> dict[str, Any]:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        body: dict[str, Any] = client.get(f"/api/runs/{run_id}").json()
-        if body["status"] != "running":
-            return body
-        assert time.monotonic() < deadline, body
-        time.sleep(0.02)
 
 
 def test_a_three_point_run_fills_the_tables(client: TestClient, loop: ControlLoop) -> None:
     r = client.post("/api/runs", json={"n": 3, "seed": 4, "loop": "both"})
     assert r.status_code == 201
     run_id = r.json()["id"]
-    body = _wait_finished(client, run_id)
+    body = wait_run_finished(client, run_id, 60.0)
     assert body["status"] == "completed", body["message"]
     assert body["points_done"] == 6
     assert [(p["loop"], p["idx"]) for p in body["points"]] == [
@@ -82,7 +72,7 @@ def test_run_holds_the_stage_and_can_be_cancelled(client: TestClient) -> None:
     assert f"run:{run_id}" in busy.json()["detail"]
     assert client.post("/api/runs", json={"n": 2}).status_code == 409  # one at a time
     assert client.post(f"/api/runs/{run_id}/cancel").json()["ok"] is True
-    body = _wait_finished(client, run_id)
+    body = wait_run_finished(client, run_id, 60.0)
     assert body["status"] == "cancelled"
     assert body["points_done"] < 100
     assert client.post(f"/api/runs/{run_id}/cancel").json()["ok"] is False
@@ -93,7 +83,7 @@ def test_run_holds_the_stage_and_can_be_cancelled(client: TestClient) -> None:
 def test_halt_stops_a_run(client: TestClient) -> None:
     run_id = client.post("/api/runs", json={"n": 100, "loop": "open"}).json()["id"]
     assert client.post("/api/halt").status_code == 200
-    body = _wait_finished(client, run_id)
+    body = wait_run_finished(client, run_id, 60.0)
     assert body["status"] == "cancelled"
     assert "halted" in body["message"]
 
@@ -128,7 +118,7 @@ def test_a_run_keeps_its_full_trace_as_hdf5(client: TestClient, tmp_path: Any) -
     import h5py
 
     run_id = client.post("/api/runs", json={"n": 2, "seed": 1, "loop": "both"}).json()["id"]
-    body = _wait_finished(client, run_id)
+    body = wait_run_finished(client, run_id, 60.0)
     assert body["status"] == "completed"
     r = client.get(f"/api/runs/{run_id}/trace.h5")
     assert r.status_code == 200
