@@ -1,54 +1,247 @@
 #!/usr/bin/env bash
-# Build the Dockerfile and run the demo container without a Docker engine, as this
-# workplace requires (DESIGN.md, "Containers on this machine"): buildah + podman + runc,
-# vfs storage, chroot isolation, cgroupfs. The real base image cannot be pulled here, so a
-# stand-in for python:3.11-slim-bookworm is made with debootstrap and `podman import`.
-# Needs root and Debian's buildah podman runc debootstrap. Usage: scripts/container-smoke.sh
+# Build the image and run it as a Docker user would, without a Docker engine, the way this
+# workplace requires (DESIGN.md, "Containers on this machine"): buildah and podman with runc,
+# vfs storage, chroot isolation, cgroupfs and ulimits below the hard limits, all set in a
+# private containers.conf / storage.conf so that podman-compose inherits them.
+#   1. builds localhost/microstage-console:dev (the real base image cannot be pulled here:
+#      a debootstrap stand-in for python:3.11-slim-bookworm is tagged in its place);
+#   2. runs it on the simulator with a fresh root-owned bind-mounted data directory, checks
+#      that the entrypoint gave it to uid 1000, and that --user 1000 on a root-owned one
+#      is refused with a message naming the path;
+#   3. runs compose.yaml under podman-compose: the console on the GCS emulator, then the
+#      `sim` profile.
+# Each console is checked for health, token enforcement, a move through the published
+# port, the page, the /ws handshake and the proxied 3D view /viser/. Any failure prints the
+# log tail and exits 1. Needs root and Debian's buildah podman runc debootstrap.
+# Usage: scripts/container-smoke.sh    (SMOKE_SKIP_GCS=1 skips the emulator pair,
+#        SMOKE_NO_CACHE=1 builds without the layer cache, to time a cold build)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-BASE_TAG=docker.io/library/python:3.11-slim-bookworm
 IMAGE=localhost/microstage-console:dev
+BASE_TAG=docker.io/library/python:3.11-slim-bookworm
 ROOTFS=${ROOTFS:-/var/tmp/microstage-standin-rootfs}
 PORT=${PORT:-18000}
-TOKEN=smoke-$RANDOM$RANDOM
+TOKEN=smoke-$RANDOM$RANDOM$RANDOM
+PROJECT=microstage-smoke
+BUILD_LOG=/var/tmp/microstage-container-build.log
+HEALTH_DEADLINE_S=${HEALTH_DEADLINE_S:-120}
+BUILD_FLAGS=${SMOKE_NO_CACHE:+--no-cache}
+COMPOSE_VENV=/var/tmp/microstage-compose-venv
 MIRROR=$(awk '/^URIs:/ {print $2; exit}' /etc/apt/sources.list.d/debian.sources 2>/dev/null || true)
 MIRROR=${MIRROR:-http://deb.debian.org/debian}
-PODMAN=(podman --storage-driver vfs --cgroup-manager cgroupfs --runtime runc)
+WORK=$(mktemp -d /var/tmp/microstage-smoke.XXXXXX)
+CONTAINERS=()
+COMPOSE_UP=false
 
-if ! "${PODMAN[@]}" image exists "$BASE_TAG"; then
+# --- engine configuration, shared by buildah, podman and podman-compose -------------------
+cat >"$WORK/containers.conf" <<'EOF'
+[containers]
+default_ulimits = ["nofile=1024:1024", "nproc=4096:4096"]
+[engine]
+cgroup_manager = "cgroupfs"
+runtime = "runc"
+events_logger = "file"
+EOF
+cat >"$WORK/storage.conf" <<'EOF'
+[storage]
+driver = "vfs"
+runroot = "/run/containers/storage"
+graphroot = "/var/lib/containers/storage"
+EOF
+export CONTAINERS_CONF=$WORK/containers.conf CONTAINERS_STORAGE_CONF=$WORK/storage.conf
+
+# Without systemd, podman logs an error for each health-check timer it cannot make; the
+# script runs the checks itself (wait_healthy), so those lines are noise.
+podman() {
+  command podman "$@" 2> >(grep -v 'unable to get systemd connection' >&2)
+}
+
+log_tail() {
+  local cid
+  for cid in "$@"; do
+    echo "---- log tail of $(podman inspect --format '{{.Name}}' "$cid" 2>/dev/null || echo "$cid")" >&2
+    podman logs --tail 40 "$cid" 2>&1 | sed 's/^/    /' >&2 || true
+  done
+}
+
+fail() {
+  echo "container smoke: FAIL: $*" >&2
+  exit 1
+}
+
+cleanup() {
+  local cid
+  if $COMPOSE_UP; then
+    compose --profile sim down -v >/dev/null 2>&1 || true
+  fi
+  for cid in "${CONTAINERS[@]}"; do
+    podman rm -f "$cid" >/dev/null 2>&1 || true
+  done
+  rm -rf "$WORK"
+}
+trap cleanup EXIT
+
+compose() {
+  "$COMPOSE" -p "$PROJECT" -f compose.yaml "$@"
+}
+
+# --- tools -------------------------------------------------------------------------------
+find_compose() {
+  if command -v podman-compose >/dev/null && podman-compose --help 2>&1 | grep -q -- --profile; then
+    COMPOSE=$(command -v podman-compose)
+  else
+    if [ ! -x "$COMPOSE_VENV/bin/podman-compose" ]; then
+      echo "== podman-compose from PyPI into $COMPOSE_VENV (Debian's 1.0.3 has no profiles)"
+      python3 -m venv "$COMPOSE_VENV"
+      "$COMPOSE_VENV/bin/pip" install --quiet 'podman-compose==1.6.0'
+    fi
+    COMPOSE=$COMPOSE_VENV/bin/podman-compose
+  fi
+}
+
+standin_base() {
+  podman image exists "$BASE_TAG" && return
   if [ ! -x "$ROOTFS/usr/bin/python3" ]; then
     echo "== debootstrap a bookworm stand-in for $BASE_TAG (the real image is not pulled here)"
     debootstrap --variant=minbase --include=python3,python3-pip,python3-venv,ca-certificates \
       bookworm "$ROOTFS" "$MIRROR" >/dev/null
   fi
-  # Make the stand-in behave like the official image: `python` on PATH, pip may install.
+  # Behave like the official image: `python` on PATH, and pip may install.
   ln -sf python3 "$ROOTFS/usr/bin/python"
   rm -f "$ROOTFS"/usr/lib/python3.*/EXTERNALLY-MANAGED
-  tar -C "$ROOTFS" -c . | "${PODMAN[@]}" import - "$BASE_TAG" >/dev/null
-fi
+  tar -C "$ROOTFS" -c . | podman import - "$BASE_TAG" >/dev/null
+}
 
-echo "== build $IMAGE"
-buildah --storage-driver vfs bud --format docker --pull=never --isolation chroot \
-  -v /etc/ssl/certs/ca-certificates.crt:/etc/ssl/certs/ca-certificates.crt:ro \
-  -t "$IMAGE" . >/tmp/microstage-container-build.log 2>&1 \
-  || { tail -30 /tmp/microstage-container-build.log; exit 1; }
+build_image() {
+  local t0=$SECONDS
+  echo "== build $IMAGE (log: $BUILD_LOG)"
+  # shellcheck disable=SC2086 # BUILD_FLAGS is a list of flags
+  buildah bud --format docker --layers --pull=never --isolation chroot $BUILD_FLAGS \
+    -v /etc/ssl/certs/ca-certificates.crt:/etc/ssl/certs/ca-certificates.crt:ro \
+    -t "$IMAGE" . >"$BUILD_LOG" 2>&1 || { tail -30 "$BUILD_LOG" >&2; fail "build"; }
+  echo "   built in $((SECONDS - t0)) s; image size $(podman image inspect --format '{{.Size}}' "$IMAGE" |
+    awk '{printf "%.0f MB", $1 / 1e6}')"
+}
 
-echo "== run it on 127.0.0.1:$PORT"
-cid=$("${PODMAN[@]}" run -d --ulimit nofile=1024:1024 --ulimit nproc=4096:4096 -e MICROSTAGE_TOKEN="$TOKEN" \
-  -p "127.0.0.1:$PORT:8000" "$IMAGE")
-trap '"${PODMAN[@]}" rm -f "$cid" >/dev/null 2>&1 || true' EXIT
-for _ in $(seq 60); do
-  if curl -fsS -H "Authorization: Bearer $TOKEN" "http://127.0.0.1:$PORT/api/health" >/tmp/microstage-health.json 2>/dev/null; then
-    break
+# --- checks ------------------------------------------------------------------------------
+# Wait until the image's own HEALTHCHECK passes (podman runs it on request: no systemd here).
+wait_healthy() {
+  local cid=$1 t0=$SECONDS state
+  while ((SECONDS - t0 < HEALTH_DEADLINE_S)); do
+    state=$(podman inspect --format '{{.State.Status}}' "$cid")
+    [ "$state" = running ] || { log_tail "$cid"; fail "container $cid is $state, not running"; }
+    if podman healthcheck run "$cid" >/dev/null 2>&1; then
+      echo "   healthy $((SECONDS - t0)) s after start"
+      return
+    fi
+    sleep 0.5
+  done
+  log_tail "$cid"
+  fail "health never came up within $HEALTH_DEADLINE_S s"
+}
+
+http_code() {
+  curl -s -o "$WORK/body" -w '%{http_code}' --max-time 10 "$@" || true
+}
+
+expect_code() {
+  local want=$1 what=$2 got
+  shift 2
+  got=$(http_code "$@")
+  [ "$got" = "$want" ] || fail "$what: HTTP $got, expected $want: $(head -c 300 "$WORK/body")"
+  echo "   $what: HTTP $got"
+}
+
+# The HTTP status of a websocket upgrade of $1 (101 when accepted).
+ws_handshake() {
+  curl -s -o /dev/null -D - --max-time 3 --http1.1 "$@" \
+    -H 'Connection: Upgrade' -H 'Upgrade: websocket' -H 'Sec-WebSocket-Version: 13' \
+    -H 'Sec-WebSocket-Key: c21va2UtdGVzdC1ub25jZQ==' 2>/dev/null | awk 'NR == 1 {print $2}' || true
+}
+
+check_console() {
+  local base=$1 stage=$2 cid=$3 auth="Authorization: Bearer $TOKEN" code
+  expect_code 200 "GET /api/health with the token" -H "$auth" "$base/api/health"
+  grep -q '"status":"ok"' "$WORK/body" && grep -q "\"stage\":\"$stage\"" "$WORK/body" ||
+    { log_tail "$cid"; fail "health is not ok on the $stage stage: $(cat "$WORK/body")"; }
+  expect_code 401 "GET /api/state without it" "$base/api/state"
+  expect_code 401 "GET /api/state with a wrong one" -H "Authorization: Bearer wrong" "$base/api/state"
+  expect_code 200 "POST /api/move (2, 1 µm, -300 µrad)" -H "$auth" -H 'content-type: application/json' \
+    -d '{"x_um": 2, "y_um": 1, "gamma_urad": -300, "wait": true}' "$base/api/move"
+  echo "     $(head -c 160 "$WORK/body")"
+  expect_code 200 "GET / (the page)" -H "$auth" "$base/"
+  grep -qi '<html' "$WORK/body" || fail "/ is not an HTML page"
+  expect_code 200 "GET /viser/ (the proxied 3D view)" -H "$auth" "$base/viser/"
+  grep -qi '<html' "$WORK/body" || fail "/viser/ is not an HTML page"
+  code=$(ws_handshake -H "$auth" "$base/ws")
+  [ "$code" = 101 ] || fail "/ws handshake with the token: HTTP ${code:-none}, expected 101"
+  echo "   /ws handshake with the token: HTTP $code"
+  code=$(ws_handshake "$base/ws")
+  [ -n "$code" ] && [ "$code" != 101 ] || fail "/ws without the token: HTTP ${code:-none}, expected a refusal"
+  echo "   /ws handshake without it: HTTP $code (refused)"
+}
+
+# --- 1 and 2: a plain run -----------------------------------------------------------------
+run_plain() {
+  local data=$WORK/data refused=$WORK/refused cid t0 out rc
+  mkdir -m 0755 "$data" "$refused"
+  chown 0:0 "$data" "$refused"
+  echo "== run on the simulator, data bind-mounted from a root-owned $data, on 127.0.0.1:$PORT"
+  t0=$SECONDS
+  cid=$(podman run -d -e MICROSTAGE_TOKEN="$TOKEN" -v "$data:/home/stage/data" \
+    -p "127.0.0.1:$PORT:8000" "$IMAGE")
+  CONTAINERS+=("$cid")
+  wait_healthy "$cid"
+  echo "   (run to healthy: $((SECONDS - t0)) s)"
+  check_console "http://127.0.0.1:$PORT" sim "$cid"
+  [ "$(stat -c %u "$data")" = 1000 ] || fail "the entrypoint left $data owned by $(stat -c %u "$data")"
+  [ -n "$(ls -A "$data")" ] || fail "nothing was written to the data directory"
+  echo "   data directory now uid 1000, holds: $(ls "$data" | tr '\n' ' ')"
+  ps_user=$(podman top "$cid" user | awk 'NR == 2 {print $1}')
+  [ "$ps_user" != root ] || fail "the console runs as root"
+  echo "   console process runs as: $ps_user"
+  podman rm -f "$cid" >/dev/null
+
+  echo "== run as --user 1000 on a root-owned data directory: refused at once"
+  rc=0
+  out=$(podman run --rm --user 1000:1000 -v "$refused:/home/stage/data" "$IMAGE" 2>&1) || rc=$?
+  [ "$rc" = 1 ] && grep -q '/home/stage/data is not writable' <<<"$out" ||
+    fail "expected exit 1 naming the path, got $rc: $out"
+  echo "   exit $rc: $(grep -m1 '^microstage' <<<"$out")"
+}
+
+# --- 3: compose -----------------------------------------------------------------------------
+compose_service() {
+  podman ps -q --filter "label=io.podman.compose.project=$PROJECT" \
+    --filter "label=com.docker.compose.service=$1"
+}
+
+run_compose() {
+  local profile_args=("$@") service=console stage=gcs cid
+  if [ "${profile_args[*]}" = "--profile sim" ]; then
+    service=console-sim stage=sim
   fi
-  sleep 1
-done
-"${PODMAN[@]}" logs "$cid" 2>&1 | tail -5
-cat /tmp/microstage-health.json; echo
-status=$(curl -s -o /dev/null -w '%{http_code}' "http://127.0.0.1:$PORT/api/state")
-echo "unauthenticated /api/state -> $status (expected 401)"
-curl -fsS -H "Authorization: Bearer $TOKEN" -H 'content-type: application/json' \
-  -d '{"x_um": 2, "y_um": 1, "gamma_urad": -300, "wait": true}' "http://127.0.0.1:$PORT/api/move"
-echo
-[ "$status" = 401 ] && grep -q '"ok"' /tmp/microstage-health.json && echo "container smoke: OK"
+  echo "== ${COMPOSE##*/} ${profile_args[*]} up $service (port $((PORT + 1)))"
+  COMPOSE_UP=true
+  CONSOLE_PORT=$((PORT + 1)) MICROSTAGE_TOKEN=$TOKEN compose "${profile_args[@]}" up -d "$service" \
+    >"$WORK/compose.log" 2>&1 || { tail -30 "$WORK/compose.log" >&2; fail "compose up"; }
+  cid=$(compose_service "$service")
+  [ -n "$cid" ] || { tail -30 "$WORK/compose.log" >&2; fail "no $service container"; }
+  wait_healthy "$cid"
+  check_console "http://127.0.0.1:$((PORT + 1))" "$stage" "$cid"
+  compose --profile sim down -v >/dev/null 2>&1
+  COMPOSE_UP=false
+}
+
+find_compose
+standin_base
+build_image
+run_plain
+if [ "${SMOKE_SKIP_GCS:-0}" = 1 ]; then
+  echo "== SMOKE_SKIP_GCS=1: the emulator pair is not run"
+else
+  run_compose
+fi
+run_compose --profile sim
+echo "container smoke: OK"
