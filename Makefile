@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 CHROMIUM := /usr/bin/chromium
 
-.PHONY: run test lint typecheck bench browser clean
+.PHONY: run test lint typecheck bench browser clean lock container-smoke
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -38,6 +38,20 @@ test: $(STAMP) browser lint typecheck
 
 bench: $(STAMP)
 	for f in bench/bench_*.py; do $(BIN)/python $$f || exit 1; done
+
+# The image's pinned, hashed dependencies (Dockerfile). Resolved from pyproject against the
+# default index only: a machine's own pip configuration (local mirrors, find-links) stays out.
+# Keeps the current pins where they still fit; `make lock UPGRADE=--upgrade` takes the newest.
+LOCK := PIP_CONFIG_FILE=/dev/null PIP_FIND_LINKS= $(BIN)/pip-compile --quiet --generate-hashes \
+	--strip-extras --allow-unsafe --no-emit-index-url --no-emit-find-links $(UPGRADE)
+lock: $(STAMP)
+	$(LOCK) -o requirements/runtime.lock pyproject.toml
+	$(LOCK) --build-deps-for=wheel --only-build-deps -o requirements/build.lock pyproject.toml
+
+# Build the image with buildah and run it and compose.yaml under podman (minutes; root;
+# Debian's buildah podman runc debootstrap). Not part of `make test`.
+container-smoke:
+	scripts/container-smoke.sh
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache .hypothesis
