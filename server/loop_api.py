@@ -1,0 +1,86 @@
+"""What the web side calls on the control loop, wherever the loop runs.
+
+``server.loop.ControlLoop`` (in this process, on a virtual clock in tests) and
+``server.stage_link.StageLink`` (the stage process, across ``server.ipc``) both provide it,
+so routes, the websocket fan-out and the 3D view never know which one they have.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, Literal, Protocol
+
+from server.snapshot import ClockName, StateSnapshot
+from server.stages import StageInfo
+from sim.controller import LoopMode
+from sim.kinematics import StageKinematics
+from sim.types import FloatArray, Pose
+from sim.workspace import Reachability
+
+if TYPE_CHECKING:
+    from server.runs import RunParams
+
+Axis = Literal["x", "y", "gamma"]
+
+
+class HasInfo(Protocol):
+    @property
+    def info(self) -> StageInfo: ...
+
+
+class LoopApi(Protocol):
+    @property
+    def stage(self) -> HasInfo: ...
+
+    @property
+    def kinematics(self) -> StageKinematics: ...
+
+    @property
+    def running(self) -> bool: ...
+
+    @property
+    def clock(self) -> ClockName: ...
+
+    @property
+    def rate_hz(self) -> float: ...
+
+    def snapshot(self) -> StateSnapshot: ...
+
+    def check(self, pose: Pose) -> Reachability: ...
+
+    def request_move(self, pose: Pose, source: str) -> int: ...
+
+    def request_jog(self, axis: Axis, step: float, source: str) -> tuple[Pose, int]: ...
+
+    def set_mode(self, mode: LoopMode, source: str) -> None: ...
+
+    def halt(self, source: str) -> None: ...
+
+    def reset(self, source: str) -> None: ...
+
+    def wait_on_target(self, move_id: int, timeout_s: float) -> StateSnapshot: ...
+
+    def controller_parameters(self) -> dict[str, Any]: ...
+
+    def recorder_window(
+        self, since_s: float | None, until_s: float | None, columns: list[str] | None
+    ) -> tuple[list[str], FloatArray]: ...
+
+    def move_trace(self, move_id: int) -> tuple[list[str], FloatArray] | None: ...
+
+    def configure_controller(self, changes: dict[str, Any], source: str) -> dict[str, Any]: ...
+
+    def wait_until(self, predicate: Callable[[StateSnapshot], bool], timeout_s: float) -> bool: ...
+
+
+class RunsApi(Protocol):
+    """Run sequencing (``server.runs.RunManager``, or the stage process's through the link)."""
+
+    @property
+    def active_id(self) -> int | None: ...
+
+    def start(self, params: RunParams, source: str) -> int: ...
+
+    def cancel(self, run_id: int, source: str) -> bool: ...
+
+    def stop(self, timeout_s: float = 5.0) -> None: ...
