@@ -61,7 +61,7 @@ WORKDIR /home/stage
 VOLUME ["/home/stage/data"]
 EXPOSE 8000
 # Stdlib only (no site-packages scanned): tens of milliseconds, not the CLI's seconds.
-HEALTHCHECK --interval=10s --timeout=3s --start-period=30s --retries=3 \
+HEALTHCHECK --interval=10s --timeout=3s --start-period=60s --retries=3 \
     CMD ["python", "-I", "-S", "/usr/local/lib/microstage/healthcheck.py"]
 ENTRYPOINT ["/usr/local/lib/microstage/entrypoint.sh"]
 CMD ["microstage", "serve"]
