@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from server.events import Event
+from server.loop_state import ControlError
 from server.snapshot import LoopStats, StateSnapshot
 from server.stages import (
     DeviceError,
@@ -30,6 +31,7 @@ from server.stages import (
     SettleTimeoutError,
     StageError,
 )
+from server.store import StorageError
 from sim.types import FloatArray, Pose
 from sim.workspace import Violation
 
@@ -47,7 +49,8 @@ class ProtocolError(ConnectionError):
 
 
 def send(sock: socket.socket, message: dict[str, Any]) -> None:
-    body = json.dumps(message, allow_nan=False, separators=(",", ":")).encode()
+    # NaN is a reading (a sensor that is absent or lost): both ends are Python's json.
+    body = json.dumps(message, separators=(",", ":")).encode()
     if len(body) > MAX_FRAME:
         raise ProtocolError(f"message of {len(body)} bytes exceeds {MAX_FRAME}")
     sock.sendall(_HEADER.pack(len(body)) + body)
@@ -159,10 +162,13 @@ def event_from_wire(d: dict[str, Any]) -> Event:
     return Event(int(d["seq"]), float(d["wall_s"]), str(d["kind"]), str(d["source"]), d["data"])
 
 
-_ERRORS: dict[str, type[StageError]] = {
+_ERRORS: dict[str, type[Exception]] = {
     cls.__name__: cls
-    for cls in (StageError, LimitError, FaultError, NotConnectedError, SettleTimeoutError)
-}
+    for cls in (
+        StageError, LimitError, FaultError, NotConnectedError, SettleTimeoutError, ControlError,
+        StorageError, ValueError,
+    )
+}  # fmt: skip
 
 
 def error_to_wire(exc: Exception) -> dict[str, Any]:
@@ -183,6 +189,4 @@ def error_from_wire(d: dict[str, Any]) -> Exception:
         return DeviceError(int(d["code"]), str(d["text"]), str(d.get("command", "")))
     if kind in _ERRORS:
         return _ERRORS[kind](message)
-    if kind == "ValueError":
-        return ValueError(message)
     return RuntimeError(f"the stage process failed: {kind}: {message}")

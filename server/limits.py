@@ -138,6 +138,8 @@ def uvicorn_limits() -> dict[str, Any]:
     """Keyword arguments for ``uvicorn.Config``/``uvicorn.run``."""
     return {
         "http": HeadTimeoutH11,
+        # No proxy headers: the event log names the real peer, never an X-Forwarded-For claim.
+        "proxy_headers": False,
         "h11_max_incomplete_event_size": MAX_HEADER_BYTES,
         "limit_concurrency": MAX_CONNECTIONS,
         "timeout_keep_alive": KEEP_ALIVE_S,

@@ -18,21 +18,24 @@ import queue
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from server.events import EventBus
+from server.identity import holder_of
 from server.loop_api import Axis
-from server.loop_state import Command, Gate, Halt, Move, Reset, SetMode
+from server.loop_state import RUN_PREFIX, Command, ControlError, Gate, Halt, Move, Reset, SetMode
 from server.recorder import Recorder, select
 from server.snapshot import ClockName, LatencyRing, LoopStats, StateSnapshot
 from server.stages import FaultError, NotConnectedError, Readings, SettleTimeoutError, Stage
 from sim.controller import Controller, ControllerConfig, ControllerOutput, LoopMode
+from sim.controller_config import UnstableConfigError
 from sim.kinematics import StageKinematics
 from sim.types import Actuators, FloatArray, Pose
-from sim.workspace import Reachability
+from sim.workspace import Reachability, StrokeRange
 
 log = logging.getLogger(__name__)
 
@@ -58,8 +61,13 @@ class ControlLoop:
             raise ValueError("require rate_hz > 0")
         self.stage = stage
         self.bus = bus
+        try:  # first, since a device's info (stroke, rate) is known once connected
+            first: Readings | NotConnectedError = stage.connect()
+        except NotConnectedError as exc:  # serve anyway: 503 while the reconnector retries
+            first = exc
         # The loop runs no faster than the backend can exchange (a TCP link's round trips).
         self.rate_hz = min(rate_hz, stage.info.max_rate_hz)
+        _fit_controller(controller, stage.info.stroke, self.rate_hz)
         self.clock: ClockName = clock
         self.realtime = realtime
         self._ctl = controller
@@ -85,12 +93,11 @@ class ControlLoop:
         self._hold_um = Actuators(0.0, 0.0, 0.0)
         self._reconnector: threading.Thread | None = None
         self.reconnect_backoff_s = (0.2, 5.0)  # first and longest wait between attempts
-        try:
-            self._readings: Readings = stage.connect()
-        except NotConnectedError as exc:  # serve anyway: 503 while the supervisor retries
-            self._readings = _NO_READINGS
-            self._on_fault(exc)
+        self._readings: Readings = _NO_READINGS
+        if isinstance(first, NotConnectedError):
+            self._on_fault(first)
         else:
+            self._read(first)
             self._take_position()
         if start_halted:  # a restarted stage process: hold what the device holds
             self._halted = self._gate.halted = True
@@ -197,8 +204,13 @@ class ControlLoop:
         self._out = out
 
     def _read(self, r: Readings) -> None:
-        """Keep the readings, and the pose the probes give (the one kinematics object)."""
+        """Keep the readings, and the pose the probes give (the one kinematics object).
+
+        A device-reported error faults the loop (halted, refusing motion until a reset),
+        with its code and text in the fault that health and the API report."""
         self._readings = r
+        if r.device_error is not None:
+            raise r.device_error
         self._measured = (
             None if r.probe_um is None else self.kinematics.pose_from_probes(r.probe_um)
         )
@@ -391,11 +403,14 @@ class ControlLoop:
         """Validate and queue an absolute move; returns its move id.
 
         Raises LimitError (unreachable: names the actuator and limit), FaultError (faulted,
-        halted, or the stage is held by a run) or NotConnectedError, before anything moves.
+        halted, or the stage is held by a run), ControlError (another operator is in
+        control) or NotConnectedError, before anything moves.
         """
         with self._gate.lock:
             move_id = self._gate.admit(pose, self.check(pose), source)
+            took = self._gate.take_if_free(source)
             self._queue.put(Move(pose, move_id))
+        self._announce_control(took, None, source, forced=False)
         self.bus.publish("move", source, move_id=move_id, **pose._asdict())
         return move_id
 
@@ -407,15 +422,22 @@ class ControlLoop:
             base = self._gate.commanded
             pose = base._replace(**{_AXIS_FIELD[axis]: getattr(base, _AXIS_FIELD[axis]) + step})
             move_id = self._gate.admit(pose, self.check(pose), source)
+            took = self._gate.take_if_free(source)
             self._queue.put(Move(pose, move_id))
+        self._announce_control(took, None, source, forced=False)
         self.bus.publish("jog", source, move_id=move_id, axis=axis, step=step, **pose._asdict())
         return pose, move_id
 
     def set_mode(self, mode: LoopMode, source: str) -> None:
-        """Switch the end-effector loop (bumpless, in the controller), at any time."""
+        """Switch the end-effector loop (bumpless, in the controller); refused during a run
+        (but the run's own) and for anyone but the operator in control."""
         if mode not in ("open", "closed"):
             raise ValueError(f"unknown loop mode {mode!r}")
-        self._queue.put(SetMode(mode))
+        with self._gate.lock:
+            self._gate.may_act(source)
+            took = self._gate.take_if_free(source)
+            self._queue.put(SetMode(mode))
+        self._announce_control(took, None, source, forced=False)
         self.bus.publish("loop", source, mode=mode)
 
     def halt(self, source: str) -> None:
@@ -433,15 +455,23 @@ class ControlLoop:
             self.wait_until(lambda snap: snap.halted, _HALT_APPLIED_S)
 
     def reset(self, source: str) -> None:
-        """Clear a halt or fault; the setpoint becomes what the device holds."""
+        """Clear a halt or fault; the setpoint becomes what the device holds. Refused
+        during a run and for anyone but the operator in control."""
         snap = self._snapshot
         if not snap.connected:
             raise NotConnectedError("the stage is not connected; waiting for the link to return")
         here = self.pose_at(snap.target_um)  # what the device was last told to hold
         with self._gate.lock:  # admit moves at once; the tick re-reads the device's targets
+            self._gate.may_act(source)
+            took = self._gate.take_if_free(source)
             self._gate.clear(here)
             self._queue.put(Reset())
+        self._announce_control(took, None, source, forced=False)
         self.bus.publish("reset", source)
+
+    def note_refusal(self, source: str, reason: str, pose: Pose) -> None:
+        """Log a refusal decided outside the gate (a 3D click's dry run), for every page."""
+        self.bus.publish("refused", source, reason=reason, **pose._asdict())
 
     # --- controller parameters (GET/PUT /api/controller) -------------------------------
 
@@ -533,6 +563,57 @@ class ControlLoop:
             raise FaultError(f"the stage was halted during move {move_id}")
         return snap
 
+    # --- control (issue 10): who may act; forwarded by the stage process -------------
+
+    @property
+    def control_holder(self) -> str | None:
+        """The operator in control (an identity of ``server.identity``), None when free."""
+        return self._gate.holder
+
+    def claim_control(self, source: str, force: bool = False) -> str | None:
+        """Take control for ``source``'s identity; returns the previous holder.
+
+        Free or already ours: taken quietly. Held by another: ControlError unless
+        ``force``, and then taken, logged as forced and announced to every client, the
+        one who lost it included. A run in progress keeps the stage either way.
+        """
+        who = holder_of(source)
+        if who.startswith(RUN_PREFIX):
+            raise ValueError("a run cannot hold control")
+        with self._gate.lock:
+            previous = self._gate.holder
+            if previous is not None and previous != who and not force:
+                raise ControlError(f"{previous} is in control; claim with force to take it")
+            self._gate.holder = who
+        if previous != who:
+            self._announce_control(who, previous, source, forced=previous is not None)
+        return previous
+
+    def release_control(self, source: str) -> bool:
+        """Give control up; False (nothing changes) when ``source`` does not hold it."""
+        who = holder_of(source)
+        with self._gate.lock:
+            if self._gate.holder != who:
+                return False
+            self._gate.holder = None
+        self.bus.publish("control", source, holder=None, previous=who, forced=False)
+        return True
+
+    def reserve_for(self, owner: str, source: str) -> None:
+        """Hold the stage for run ``owner``, started by ``source``, who must be in control
+        (or take it, when free): one check, under the gate's lock."""
+        with self._gate.lock:
+            self._gate.may_act(source)
+            took = self._gate.take_if_free(source)
+            self._gate.reserve(owner)
+        self._announce_control(took, None, source, forced=False)
+
+    def _announce_control(
+        self, holder: str | None, previous: str | None, source: str, forced: bool
+    ) -> None:
+        if holder is not None:
+            self.bus.publish("control", source, holder=holder, previous=previous, forced=forced)
+
 
 _HALT_APPLIED_S = 0.1
 READ_ONLY_PARAMETERS = frozenset({"jacobian", "stroke_min_um", "stroke_max_um", "rate_hz"})
@@ -540,6 +621,23 @@ _AXIS_FIELD: dict[str, str] = {"x": "x_um", "y": "y_um", "gamma": "gamma_urad"}
 _NAN3 = (math.nan, math.nan, math.nan)
 _NO_READINGS = Readings(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None)
 _RT_PRIORITY = 10  # low among real-time priorities: above every ordinary process
+
+
+def _fit_controller(controller: Controller, stroke: StrokeRange, rate_hz: float) -> None:
+    """Give the controller the stroke and rate of the stage as connected (a device reports
+    its travel range, TMN?/TMX?, and its link sets the rate) before the first tick."""
+    config = controller.config
+    if config.stroke == stroke and config.rate_hz == rate_hz:
+        return
+    try:
+        controller.configure(replace(config, stroke=stroke, rate_hz=rate_hz))
+    except UnstableConfigError:
+        # A slower loop (a TCP link's round trips) with the same integral gain takes a
+        # bigger step per tick; keep the gain per tick instead (ki T), which the check admits.
+        ki_per_s = config.ki_per_s * rate_hz / config.rate_hz
+        log.warning("loop at %g Hz: integral gain scaled to %.3g /s to stay stable", rate_hz,
+                    ki_per_s)  # fmt: skip
+        controller.configure(replace(config, stroke=stroke, rate_hz=rate_hz, ki_per_s=ki_per_s))
 
 
 def _raise_priority() -> None:

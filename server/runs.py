@@ -8,10 +8,12 @@ thread, which only calls the loop's public API, exactly as a lab script would.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
+from statistics import fmean
 from typing import Any, Literal
 
 from server.events import EventBus
@@ -19,9 +21,9 @@ from server.loop import ControlLoop
 from server.run_trace import TraceCollector, trace_path
 from server.snapshot import StateSnapshot
 from server.stages import FaultError, StageError
-from server.store import Store
+from server.store import StorageError, Store
 from sim.controller import LoopMode
-from sim.experiments.random_points import PointResult, draw_points, summarize
+from sim.experiments.random_points import draw_points
 from sim.types import POSE_FIELDS, Pose
 
 log = logging.getLogger(__name__)
@@ -66,23 +68,15 @@ def point_record(desired: Pose, snap: StateSnapshot, settled: bool) -> dict[str,
 
 
 def mean_abs_errors(points: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict[str, float]]]:
-    """Table III from stored points: per loop mode, the mean absolute errors, measured and true."""
+    """Table III from stored points: per loop mode, the mean absolute errors, measured (the
+    eddy-current probes, every stage) and true (only a simulator knows it)."""
     out: dict[str, dict[str, dict[str, float]]] = {"measured": {}, "true": {}}
     for mode in ("open", "closed"):
-        rows = [
-            PointResult(_as_pose(p["desired"]), _as_pose(p["measured"]), _as_pose(p["true"]))
-            for p in points
-            if p["loop"] == mode and p["measured"] is not None and p["true"] is not None
-        ]
-        if rows:
-            s = summarize(rows)
-            out["measured"][mode] = s.mean_abs_error._asdict()
-            out["true"][mode] = s.mean_true_abs_error._asdict()
+        for kind, key in (("measured", "abs_error"), ("true", "true_abs_error")):
+            errors = [p[key] for p in points if p["loop"] == mode and p.get(key) is not None]
+            if errors:
+                out[kind][mode] = {f: fmean(e[f] for e in errors) for f in POSE_FIELDS}
     return out
-
-
-def _as_pose(d: dict[str, float]) -> Pose:
-    return Pose(d["x_um"], d["y_um"], d["gamma_urad"])
 
 
 class RunManager:
@@ -107,10 +101,13 @@ class RunManager:
         with self._lock:
             if self.active_id is not None:
                 raise FaultError(f"run {self.active_id} is in progress; cancel it first")
+            failing = self._store.write_error
+            if failing is not None:  # its points would be lost: run nothing unrecorded
+                raise StorageError(f"storage is failing, no run can be recorded: {failing}")
             run_id = self._store.create_run(params.kind, params.__dict__, source)
             owner = f"run:{run_id}"
             try:
-                loop.reserve(owner)
+                loop.reserve_for(owner, source)
             except StageError as exc:
                 self._store.finish_run(run_id, "failed", str(exc))
                 raise
@@ -165,10 +162,14 @@ class RunManager:
             log.exception("run %d failed", run_id)
             status, message = "failed", f"{type(exc).__name__}: {exc}"
         finally:
+            with contextlib.suppress(StageError):  # while still the owner: nobody else may
+                loop.set_mode(mode_before, owner)
             loop.release(owner)
-            loop.set_mode(mode_before, owner)
             self._save_trace(trace, run_id, p, status)
-            self._store.finish_run(run_id, status, message)
+            try:
+                self._store.finish_run(run_id, status, message)
+            except StorageError:  # already remembered for health; the event still goes out
+                log.exception("run %d: could not record its end (%s)", run_id, status)
             self._bus.publish("run_finished", owner, run_id=run_id, status=status, message=message)
 
     def _save_trace(self, trace: TraceCollector, run_id: int, p: RunParams, status: str) -> None:
@@ -202,8 +203,12 @@ class RunManager:
             raise FaultError(snap.fault or "halted")
         if cancelled():
             raise _CancelledError("cancelled by request")
+        if snap.mode != mode:  # the gate should make this impossible: never mislabel a point
+            raise RunIntegrityError(
+                f"point {idx} of the {mode}-loop series was taken in {snap.mode} loop"
+            )
         record = point_record(desired, snap, settled and snap.on_target)
-        self._store.add_point(run_id, mode, idx, record)
+        self._store.add_point(run_id, snap.mode, idx, record)  # the mode it was taken in
         self._bus.publish(
             "run_progress", owner, run_id=run_id, loop=mode, idx=idx, n=p.n, point=record
         )
@@ -211,3 +216,7 @@ class RunManager:
 
 class _CancelledError(Exception):
     pass
+
+
+class RunIntegrityError(Exception):
+    """A point would not be what its run says it is (e.g. taken in the other loop mode)."""

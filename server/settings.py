@@ -12,7 +12,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, SecretStr, field_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 try:
@@ -34,13 +34,15 @@ class Settings(BaseSettings):
     loop_hz: float = Field(1000.0, gt=0, le=10_000, description="outer control-loop rate")
     ws_hz: float = Field(30.0, gt=0, le=200, description="websocket snapshot rate")
     token: SecretStr | None = Field(None, description="access token; required off loopback")
+    allowed_hosts: tuple[str, ...] = Field(
+        (), description="Host names served besides loopback and the bind address"
+    )
     clock: ClockKind = Field(
         "wall", description="'wall': a thread paces the loop; 'virtual': stepped on demand"
     )
     seed: int = Field(0, ge=0, description="seed of the simulated stage's noise")
     realtime: bool = Field(True, description="run the loop thread SCHED_FIFO when permitted")
     view3d: bool = Field(True, description="start the viser 3D scene")
-    viser_port: int = Field(8090, ge=1, le=65535, description="loopback port of viser")
     gcs_address: str | None = Field(None, description="HOST:PORT of a PI GCS 2.0 controller")
     gcs_probe_channels: tuple[int, int, int] = Field(
         (4, 5, 6), description="controller input channels of eddy-current probes 1-3"
@@ -50,6 +52,12 @@ class Settings(BaseSettings):
         None, description="where the stage process listens; None runs the loop in-process"
     )
     start_halted: bool = Field(False, description="come up halted (a restarted stage process)")
+
+    @model_validator(mode="after")
+    def _gcs_needs_an_address(self) -> Settings:
+        if self.stage == "gcs" and not self.gcs_address:
+            raise ValueError("the gcs stage needs gcs_address (--gcs-address HOST:PORT)")
+        return self
 
     @field_validator("stage")
     @classmethod

@@ -58,6 +58,12 @@ class StageServer:
             "run_cancel": lambda a: runs.cancel(int(a["run_id"]), a["source"]),
             "run_active": lambda a: runs.active_id,
             "controller_get": lambda a: loop.controller_parameters(),
+            "control_holder": lambda a: loop.control_holder,
+            "note_refusal": lambda a: loop.note_refusal(
+                str(a["source"]), str(a["reason"]), Pose(*a["pose"])
+            ),
+            "claim_control": lambda a: loop.claim_control(a["source"], bool(a["force"])),
+            "release_control": lambda a: loop.release_control(a["source"]),
             "recorder_window": lambda a: _blob(
                 loop.recorder_window(a.get("since_s"), a.get("until_s"), a.get("columns"))
             ),
@@ -186,6 +192,7 @@ class StageServer:
                     "type": "state",
                     "snapshot": ipc.snapshot_to_wire(snap),
                     "events": [e.as_dict() for e in events],
+                    "storage": self.service.storage_status(),
                 },
             )
 

@@ -31,14 +31,13 @@ _SWITCH_INTERVAL_S = 0.0005
 def build_loop(settings: Settings, bus: EventBus) -> ControlLoop:
     """The stage backend and the controller around it, joined by a control loop."""
     stage = make_stage(settings)
-    rate_hz = min(settings.loop_hz, stage.info.max_rate_hz)
-    config = ControllerConfig(stroke=stage.info.stroke, rate_hz=rate_hz)
+    config = ControllerConfig()  # the loop fits stroke and rate to the stage once connected
     return ControlLoop(
         stage,
         Controller(config),
         StageKinematics.from_jacobian(config.jacobian),
         bus,
-        rate_hz=rate_hz,
+        rate_hz=settings.loop_hz,
         clock=settings.clock,
         realtime=settings.realtime,
         start_halted=settings.start_halted,
@@ -83,6 +82,11 @@ class StageService:
         self.bus.stop()
         self.store.close()
         sys.setswitchinterval(self._previous_switch_s)
+
+    def storage_status(self) -> dict[str, object]:
+        """Whether the store's writes succeed (``GET /api/health``'s ``storage``)."""
+        error = self.store.write_error
+        return {"ok": error is None, "error": error, "lost_events": self.store.lost_events}
 
     def process_info(self) -> dict[str, float | int]:
         return {

@@ -8,7 +8,7 @@ from fastapi import APIRouter, Query, Request
 from fastapi.responses import Response
 
 from server.api.deps import EncoderDep, LoopDep
-from server.api.schemas import MAX_URAD, HealthOut, StateOut, WorkspaceOut
+from server.api.schemas import MAX_URAD, HealthOut, StateOut, StorageOut, WorkspaceOut
 from server.settings import VERSION
 from server.stages import NotConnectedError
 from sim.workspace import extremes, section_xy_um
@@ -18,20 +18,25 @@ router = APIRouter(prefix="/api", tags=["state"])
 
 @router.get("/health", response_model=HealthOut)
 async def health(request: Request, loop: LoopDep) -> HealthOut:
-    """Whether both processes, the loop and the stage are well, and why not."""
+    """Whether both processes, the loop, the stage and the storage are well, and why not."""
     processes = request.app.state.processes()
+    storage = StorageOut(**request.app.state.storage())
     try:
         s = loop.snapshot()
     except NotConnectedError as exc:  # the stage process is away: say why
         return HealthOut(
-            status="disconnected", reason=str(exc), stage=None, version=VERSION,
-            loop_running=False, clock=loop.clock, t_s=None, processes=processes,
+            status="disconnected", reason=str(exc), storage=storage, stage=None,
+            version=VERSION, loop_running=False, clock=loop.clock, t_s=None,
+            processes=processes,
         )  # fmt: skip
+    failing = storage.error
     status = (
         "disconnected"
         if not s.connected
         else "fault"
         if s.fault
+        else "storage_error"
+        if failing
         else "halted"
         if s.halted
         else "ok"
@@ -39,7 +44,8 @@ async def health(request: Request, loop: LoopDep) -> HealthOut:
     info = loop.stage.info
     return HealthOut(
         status=status,
-        reason=s.fault if status in ("disconnected", "fault") else None,
+        reason=failing if status == "storage_error" else s.fault,
+        storage=storage,
         stage=info.kind,
         identity=info.identity,
         version=VERSION,
