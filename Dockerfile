@@ -1,9 +1,9 @@
 # The microstage console. `docker compose up` runs it against the GCS controller emulator
 # (compose.yaml); alone it serves the simulated stage:
-#   docker run -p 8000:8000 -e MICROSTAGE_TOKEN=choose-one localhost/microstage-console:dev
-# It binds all interfaces inside the container, so it requires a token: MICROSTAGE_TOKEN,
-# or the generated one printed in the log. Settings come from MICROSTAGE_* variables
-# (the port from MICROSTAGE_PORT, which the health check follows).
+#   docker run -p 8000:8000 -e MICROSTAGE_TOKEN="$MICROSTAGE_TOKEN" localhost/microstage-console:dev
+# It binds all interfaces inside the container, so it requires a token: MICROSTAGE_TOKEN
+# (16 characters or more), or the generated one printed in the log. Settings come from
+# MICROSTAGE_* variables (the port from MICROSTAGE_PORT, which the health check follows).
 # It starts as root only to give the data directory to the user `stage` (1000:1000), then
 # drops root (docker/entrypoint.sh); under `--user` or Kubernetes' runAsUser it runs as given.
 

@@ -22,7 +22,7 @@ IMAGE=localhost/microstage-console:dev
 BASE_TAG=docker.io/library/python:3.11-slim-bookworm
 ROOTFS=${ROOTFS:-/var/tmp/microstage-standin-rootfs}
 PORT=${PORT:-18000}
-TOKEN=smoke-$RANDOM$RANDOM$RANDOM
+TOKEN=smoke-$(od -An -N12 -tx1 /dev/urandom | tr -d ' \n')  # the console wants >= 16 characters
 PROJECT=microstage-smoke
 BUILD_LOG=/var/tmp/microstage-container-build.log
 HEALTH_DEADLINE_S=${HEALTH_DEADLINE_S:-120}
@@ -201,6 +201,17 @@ run_plain() {
   ps_user=$(podman top "$cid" user | awk 'NR == 2 {print $1}')
   [ "$ps_user" != root ] || fail "the console runs as root"
   echo "   console process runs as: $ps_user"
+  podman rm -f "$cid" >/dev/null
+
+  echo "== run without MICROSTAGE_TOKEN: the console prints a generated one"
+  cid=$(podman run -d -p "127.0.0.1:$PORT:8000" "$IMAGE")
+  CONTAINERS+=("$cid")
+  wait_healthy "$cid"  # the probe has no token: a 401 counts as alive
+  generated=$(podman logs "$cid" 2>&1 | sed -n 's/.*?token=\([A-Za-z0-9_-]*\).*/\1/p' | head -1)
+  [ -n "$generated" ] || { log_tail "$cid"; fail "no generated token in the log"; }
+  expect_code 401 "GET /api/state without it" "http://127.0.0.1:$PORT/api/state"
+  expect_code 200 "GET /api/state with the printed one (${#generated} characters)" \
+    -H "Authorization: Bearer $generated" "http://127.0.0.1:$PORT/api/state"
   podman rm -f "$cid" >/dev/null
 
   echo "== run as --user 1000 on a root-owned data directory: refused at once"
