@@ -32,7 +32,18 @@ from starlette.types import Scope
 
 import server
 from server import viser_proxy
-from server.api import control, controller, events, motion, reach, recorder, runs, state, ws
+from server.api import (
+    calibration,
+    control,
+    controller,
+    events,
+    motion,
+    reach,
+    recorder,
+    runs,
+    state,
+    ws,
+)
 from server.api.convert import StateEncoder, violation_out
 from server.api.docs import install_docs
 from server.events import EventBus
@@ -228,7 +239,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_exception_handler(StorageError, _storage_error)  # issue 10: loud, JSON 503
     app.add_exception_handler(RequestValidationError, _invalid)
     app.add_exception_handler(StarletteHTTPException, _http_error)
-    for module in (state, motion, runs, ws, controller, recorder, control, events, reach):
+    routers = (state, motion, runs, ws, controller, recorder, control, events, reach, calibration)
+    for module in routers:
         app.include_router(module.router)
     install_docs(app)
     # --- 3D view: server/viser_proxy.py ---

@@ -24,16 +24,32 @@ from typing import Any
 
 import numpy as np
 
+from server.calibrations import EQ5, CalibrationStore, Version, kinematics_to_wire
 from server.events import EventBus
 from server.identity import holder_of
 from server.loop_api import Axis
 from server.loop_state import RUN_PREFIX, Command, ControlError, Gate, Halt, Move, Reset, SetMode
 from server.recorder import Recorder, select
 from server.snapshot import ClockName, LatencyRing, LoopStats, StateSnapshot
-from server.stages import FaultError, NotConnectedError, Readings, SettleTimeoutError, Stage
-from sim.controller import Controller, ControllerConfig, ControllerOutput, LoopMode
+from server.stages import (
+    FaultError,
+    LimitError,
+    NotConnectedError,
+    Readings,
+    SettleTimeoutError,
+    Stage,
+)
+from sim.controller import (
+    Controller,
+    ControllerConfig,
+    ControllerOutput,
+    LoopMode,
+    Model,
+    UnreachableError,
+)
 from sim.controller_config import UnstableConfigError
 from sim.kinematics import StageKinematics
+from sim.models import LinearModel, model_from_dict
 from sim.types import Actuators, FloatArray, Pose
 from sim.workspace import Reachability, StrokeRange
 
@@ -56,6 +72,7 @@ class ControlLoop:
         realtime: bool = False,
         start_halted: bool = False,
         params_path: Path | None = None,
+        calibrations_dir: Path | None = None,
     ) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError("require rate_hz > 0")
@@ -83,6 +100,11 @@ class ControlLoop:
         self._stop_now = threading.Event()  # a halt asked from another thread, not yet applied
         self._params_path = params_path
         self._load_parameters()
+        self.kinematics_version = 0  # bumped at every calibration swap (StageLink re-fetches)
+        self._calibrations = (
+            None if calibrations_dir is None else CalibrationStore(calibrations_dir)
+        )
+        self._load_calibration()
         self.recorder = Recorder(self.rate_hz)
         # Loop-thread state (touched only inside step(), under _step_lock).
         self._out: ControllerOutput | None = None
@@ -235,7 +257,11 @@ class ControlLoop:
         elif isinstance(cmd, SetMode):
             self._ctl.set_mode(cmd.mode)
         elif not (self._halted or self._fault):  # a move queued just before a halt is dropped
-            self._ctl.set_setpoint(cmd.pose)
+            try:
+                self._ctl.set_setpoint(cmd.pose)
+            except UnreachableError as exc:  # admitted just before a calibration refused it
+                self.bus.publish("refused", "loop", reason=str(exc), **cmd.pose._asdict())
+                return
             self._applied_move = cmd.move_id
 
     def _take_position(self) -> Pose:
@@ -351,8 +377,7 @@ class ControlLoop:
 
     def pose_at(self, l_um: tuple[float, float, float]) -> Pose:
         """The pose the feed-forward puts at these extensions, clipped into the stroke."""
-        v = self.kinematics.forward(np.asarray(self._clip(l_um)))
-        return Pose(float(v[0]), float(v[1]), float(v[2]))
+        return self.kinematics.pose_of(np.asarray(self._clip(l_um)))
 
     def _make_stats(self) -> LoopStats:
         lp50, lp99, lmax, dp50, dp99, k = self._percentiles
@@ -387,6 +412,7 @@ class ControlLoop:
             move_id=self._applied_move,
             owner=self._gate.owner,
             stats=self._make_stats(),
+            kinematics_version=self.kinematics_version,
         )
 
     # --- the public API other threads call ------------------------------------------
@@ -519,6 +545,95 @@ class ControlLoop:
         tmp = self._params_path.with_suffix(".tmp")
         tmp.write_text(json.dumps(kept, indent=1))
         os.replace(tmp, self._params_path)
+
+    # --- calibration (issue 13): the kinematics object swapped between two ticks ---------
+
+    def apply_calibration(
+        self, model_dict: Any, source: str, validation: dict[str, Any] | None = None
+    ) -> dict[str, Any]:
+        """Apply a model (``sim.models`` JSON) to control, reachability and the pose maps.
+
+        ValueError for a bad model, LimitError when the present setpoint is out of stroke
+        with it; nothing changes then. Stored as a new version, which becomes active.
+        """
+        model = model_from_dict(model_dict)
+        store = self._calibration_store()
+        self._swap_model(model, source)
+        version = store.save(model.to_dict(), source, validation)
+        store.set_active(version)
+        return self._announce_calibration(version, model, source)
+
+    def revert_calibration(self, version: Version, source: str) -> dict[str, Any]:
+        """Make an earlier version (or ``"eq5"``) active again; KeyError: no such version."""
+        store = self._calibration_store()
+        model = self._stored_model(store, version)
+        self._swap_model(model, source)
+        store.set_active(version)
+        return self._announce_calibration(version, model, source)
+
+    def kinematics_model(self) -> dict[str, Any]:
+        """The kinematics object in force (``server.calibrations.kinematics_to_wire``)."""
+        return {**kinematics_to_wire(self.kinematics), "version": self.kinematics_version}
+
+    def _calibration_store(self) -> CalibrationStore:
+        if self._calibrations is None:
+            raise ValueError("this console keeps no calibrations (no data directory)")
+        return self._calibrations
+
+    def _stored_model(self, store: CalibrationStore, version: Version) -> Model:
+        if version == EQ5:
+            return LinearModel(StageKinematics.default().jacobian)
+        return model_from_dict(store.load(int(version))["model"])
+
+    def _swap_model(self, model: Model, source: str) -> None:
+        """Controller and kinematics replaced at once, between two ticks, or not at all."""
+        kin = StageKinematics.from_model(model, self.kinematics.probes)
+        config = replace(self._ctl.config, jacobian=kin.jacobian)
+        with self._step_lock:
+            try:  # commands admitted under the old model are applied under it
+                self._drain()
+            except Exception as exc:
+                self._on_fault(exc)
+                raise FaultError(f"the loop faulted before the calibration: {exc}") from exc
+            with self._gate.lock:
+                self._gate.may_act(source)  # never under a run: it would change mid-protocol
+                for pose in (self._ctl.setpoint, self._gate.commanded):
+                    reach = kin.check(config.stroke, pose)
+                    if not reach.reachable:
+                        worst = reach.limiting
+                        detail = worst.describe() if worst is not None else "unreachable"
+                        raise LimitError(
+                            f"the setpoint is unreachable with this calibration: {detail}",
+                            reach.violations,
+                        )
+                self._ctl.configure(config, model)
+                self.kinematics = kin
+                self.kinematics_version += 1
+            self._snapshot = self._make_snapshot()
+
+    def _announce_calibration(self, version: Version, model: Model, source: str) -> dict[str, Any]:
+        self.bus.publish("calibration", source, version=version, model_kind=model.kind,
+                         kinematics_version=self.kinematics_version)  # fmt: skip
+        return {"active": version, "kinematics_version": self.kinematics_version,
+                "model": model.to_dict()}  # fmt: skip
+
+    def _load_calibration(self) -> None:
+        """The active version at start-up (a restarted stage process keeps its calibration)."""
+        store = self._calibrations
+        if store is None or store.active() == EQ5:
+            return
+        try:
+            model = self._stored_model(store, store.active())
+            config = replace(self._ctl.config, jacobian=self._linear_part(model))
+            self._ctl.configure(config, model)
+        except (KeyError, ValueError, OSError) as exc:
+            log.error("active calibration not applied, eq. 5 in force: %s", exc)
+            return
+        self.kinematics = StageKinematics.from_model(model, self.kinematics.probes)
+
+    @staticmethod
+    def _linear_part(model: Model) -> FloatArray:
+        return model.jacobian if isinstance(model, LinearModel) else model.linear
 
     def reserve(self, owner: str) -> None:
         """Hold the stage for ``owner`` (a run): motion from anyone else is refused."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, Literal, Protocol
 
+from server.calibrations import Version
 from server.snapshot import ClockName, StateSnapshot
 from server.stages import StageInfo
 from sim.controller import LoopMode
@@ -78,6 +79,12 @@ class LoopApi(Protocol):
     def move_trace(self, move_id: int) -> tuple[list[str], FloatArray] | None: ...
 
     def configure_controller(self, changes: dict[str, Any], source: str) -> dict[str, Any]: ...
+
+    def apply_calibration(
+        self, model_dict: Any, source: str, validation: dict[str, Any] | None = None
+    ) -> dict[str, Any]: ...
+
+    def revert_calibration(self, version: Version, source: str) -> dict[str, Any]: ...
 
     def wait_until(self, predicate: Callable[[StateSnapshot], bool], timeout_s: float) -> bool: ...
 

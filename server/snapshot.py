@@ -60,6 +60,7 @@ class StateSnapshot:
     move_id: int  # the last move the loop has applied
     owner: str | None  # who holds the stage (a run), None when free
     stats: LoopStats
+    kinematics_version: int = 0  # bumped when a calibration swaps the kinematics object
 
 
 class LatencyRing:

@@ -20,9 +20,8 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from server import ipc
+from server.calibrations import Version, kinematics_from_wire
 from server.events import EventBus
 from server.loop_api import Axis
 from server.runs import RunParams
@@ -30,9 +29,8 @@ from server.snapshot import ClockName, StateSnapshot
 from server.stages import NotConnectedError, StageInfo
 from sim.controller import LoopMode
 from sim.kinematics import StageKinematics
-from sim.probes import ProbeGeometry
 from sim.types import FloatArray, Pose
-from sim.workspace import Reachability, StrokeRange, check
+from sim.workspace import Reachability, StrokeRange
 
 log = logging.getLogger(__name__)
 
@@ -69,6 +67,7 @@ class StageLink:
         self.storage: dict[str, Any] = {"ok": True, "error": None, "lost_events": 0}
         self._stage: _StageView | None = None
         self.kinematics = StageKinematics.default()
+        self.kinematics_version = 0
         self.rate_hz = 0.0
         self.clock: ClockName = "wall"
 
@@ -133,6 +132,8 @@ class StageLink:
             while not self._stop.is_set():
                 message = ipc.receive(sock)
                 snap = ipc.snapshot_from_wire(message["snapshot"])
+                if snap.kinematics_version != self.kinematics_version:
+                    self._refetch_kinematics()  # before the snapshot that announces it
                 for e in message["events"]:
                     self._bus.inject(ipc.event_from_wire(e))
                 self.storage = message["storage"]
@@ -148,17 +149,23 @@ class StageLink:
         info["stroke"] = StrokeRange(**info["stroke"])
         info["probe_channels"] = tuple(info["probe_channels"])
         self._stage = _StageView(StageInfo(**info))
-        kin = hello["kinematics"]
-        probes = kin["probes"]
-        geometry = ProbeGeometry(
-            points_mm=tuple(tuple(p) for p in probes["points_mm"]),
-            normals=tuple(tuple(n) for n in probes["normals"]),
-            gaps_um=tuple(probes["gaps_um"]),
-        )
-        self.kinematics = StageKinematics.from_jacobian(np.asarray(kin["jacobian"]), geometry)
+        self._take_kinematics(hello["kinematics"])
         self.process = dict(hello["process"])
         self.rate_hz = float(hello["rate_hz"])
         self.clock = hello["clock"]
+
+    def _take_kinematics(self, wire: dict[str, Any]) -> None:
+        self.kinematics = kinematics_from_wire(wire)
+        self.kinematics_version = int(wire.get("version", 0))
+
+    def _refetch_kinematics(self) -> None:
+        """The stage process swapped its kinematics (a calibration): take the new object."""
+        with ipc.connect(self._command_path, _CALL_TIMEOUT_S) as sock:
+            ipc.send(sock, {"op": "kinematics", "args": {}})
+            reply = ipc.receive(sock)
+        if not reply.get("ok"):
+            raise ipc.error_from_wire(reply.get("error", {}))
+        self._take_kinematics(reply["result"])
 
     # --- calls ------------------------------------------------------------------------
 
@@ -198,7 +205,7 @@ class StageLink:
         """Dry run, computed here with the stage's own kinematics: no round trip."""
         if not all(math.isfinite(v) for v in pose):
             raise ValueError("pose must be finite")
-        return check(self.kinematics, self.stage.info.stroke, Pose(*pose))
+        return self.kinematics.check(self.stage.info.stroke, Pose(*pose))
 
     def request_move(self, pose: Pose, source: str) -> int:
         return int(self.call("move", pose=list(pose), source=source))
@@ -264,6 +271,17 @@ class StageLink:
     def move_trace(self, move_id: int) -> tuple[list[str], FloatArray] | None:
         result = self.call("move_trace", move_id=move_id)
         return None if result is None else (result[0], result[1])
+
+    def apply_calibration(
+        self, model_dict: Any, source: str, validation: dict[str, Any] | None = None
+    ) -> dict[str, Any]:
+        result: dict[str, Any] = self.call("calibration_apply", model=model_dict,
+                                           source=source, validation=validation)  # fmt: skip
+        return result
+
+    def revert_calibration(self, version: Version, source: str) -> dict[str, Any]:
+        result: dict[str, Any] = self.call("calibration_revert", version=version, source=source)
+        return result
 
     def wait_on_target(self, move_id: int, timeout_s: float) -> StateSnapshot:
         wire = self.call("wait_on_target", timeout_s + _CALL_TIMEOUT_S, move_id=move_id,

@@ -69,16 +69,20 @@ class StageServer:
             ),
             "move_trace": lambda a: _blob(loop.move_trace(int(a["move_id"]))),
             "controller_set": lambda a: loop.configure_controller(a["changes"], a["source"]),
+            "calibration_apply": lambda a: loop.apply_calibration(
+                a["model"], a["source"], a.get("validation")
+            ),
+            "calibration_revert": lambda a: loop.revert_calibration(a["version"], a["source"]),
+            "kinematics": lambda a: loop.kinematics_model(),
         }
 
     def hello(self) -> dict[str, Any]:
         """What the web process needs once: who this is, the stage, the kinematics."""
         loop, info = self.service.loop, self.service.loop.stage.info
-        kin = loop.kinematics
         return {
             "process": self.service.process_info(),
             "info": {**asdict(info), "stroke": asdict(info.stroke)},
-            "kinematics": {"jacobian": kin.jacobian.tolist(), "probes": asdict(kin.probes)},
+            "kinematics": loop.kinematics_model(),
             "rate_hz": loop.rate_hz,
             "clock": loop.clock,
         }

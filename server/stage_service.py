@@ -42,6 +42,7 @@ def build_loop(settings: Settings, bus: EventBus) -> ControlLoop:
         realtime=settings.realtime,
         start_halted=settings.start_halted,
         params_path=settings.data_dir / "controller.json",
+        calibrations_dir=settings.data_dir / "calibrations",
     )
 
 

@@ -19,8 +19,12 @@ import numpy as np
 from sim import control_law as law
 from sim.controller_config import ControllerConfig
 from sim.linear import LinearKinematics
+from sim.models import LinearModel, QuadraticModel
+from sim.models import check as model_check
 from sim.types import Pose
-from sim.workspace import Reachability, check
+from sim.workspace import Reachability
+
+Model = LinearModel | QuadraticModel
 
 __all__ = [
     "LOOP_MODES",
@@ -88,6 +92,9 @@ class Controller:
     def __init__(self, config: ControllerConfig | None = None) -> None:
         self.config = config if config is not None else ControllerConfig()
         self.kinematics = LinearKinematics(self.config.jacobian)
+        # The model the setpoints go through (its linear part is config.jacobian): the law
+        # is the constant-J one, so a non-linear model enters as the law-space goal.
+        self.model: Model = LinearModel(self.config.jacobian)
         self.law_config: tuple[float, ...] = self.config.law_vector()
         self._law_array = np.array(self.law_config)
         self.mode: LoopMode = "open"
@@ -101,18 +108,57 @@ class Controller:
         self._out: list[float] = [0.0] * law.N_OUT
         self._out_array = np.zeros(law.N_OUT)
 
-    def configure(self, config: ControllerConfig) -> None:
+    def configure(self, config: ControllerConfig, model: Model | None = None) -> None:
         """New parameters at run time; the move in progress, mode and estimate carry on.
 
-        A new stroke or Jacobian must still reach the present setpoint (else
-        ``UnreachableError``, nothing changed)."""
-        reach = check(LinearKinematics(config.jacobian), config.stroke, self.setpoint)
+        ``model`` (a calibration) replaces the kinematic model; its linear part must be
+        ``config.jacobian``. Without it a linear model follows the config's Jacobian and
+        a quadratic one is kept (its Jacobian cannot change here). A new stroke or model
+        must still reach the present setpoint (else ``UnreachableError``, nothing changed).
+        """
+        if model is None:
+            model = self.model if isinstance(self.model, QuadraticModel) else None
+            model = model if model is not None else LinearModel(config.jacobian)
+        linear = model.jacobian if isinstance(model, LinearModel) else model.linear
+        if not np.array_equal(linear, config.jacobian):
+            raise ValueError("the model's linear part must be the controller's Jacobian")
+        reach = model_check(model, config.stroke, self.setpoint)
         if not reach.reachable:
             raise UnreachableError(reach)
         self.config = config
         self.kinematics = LinearKinematics(config.jacobian)
+        self.model = model
         self.law_config = config.law_vector()
         self._law_array = np.array(self.law_config)
+        self._regoal()
+
+    def _law_goal(self, pose: Pose) -> Pose:
+        """The law-space goal of a user setpoint: J·F⁻¹(p) in open loop, so the constant-J
+        feed-forward (Figure 6) sends the actuators to the model's exact inverse F⁻¹(p).
+        In closed loop p itself: the probe loop's estimate ê of (probe − J·gauge) holds
+        the non-linear part, and its correction converges to J·F⁻¹(p) − p on its own."""
+        if self.mode == "closed" or isinstance(self.model, LinearModel):
+            return pose
+        v = self.kinematics.forward(np.asarray(self.model.inverse_point(pose)))
+        return Pose(float(v[0]), float(v[1]), float(v[2]))
+
+    def _regoal(self) -> None:
+        """Re-express the present setpoint's goal (new model or mode) without a jump: at
+        rest the change goes into the correction (r + c, the command, unchanged); during
+        a move the rest of the path is re-planned to the new goal."""
+        goal = self._law_goal(self.setpoint)
+        st = self.state
+        old = [float(st[law.S_GOAL + i]) for i in range(3)]
+        if old == list(goal):
+            return
+        remaining_s = float(st[law.S_T] - st[law.S_TAU])
+        if remaining_s > 1e-12:
+            law.plan_move(st, goal, remaining_s, (0.0, 0.0, 0.0))
+            return
+        here = [law.reference_state(st, i)[0] for i in range(3)]
+        for i in range(3):
+            st[law.S_CORR + i] = st[law.S_CORR + i] + here[i] - goal[i]
+        law.plan_move(st, goal, 0.0, (0.0, 0.0, 0.0))
 
     def load_state(self, state: Sequence[float]) -> None:
         """Take back a state vector advanced elsewhere (the compiled kernel)."""
@@ -147,12 +193,14 @@ class Controller:
         self.state[law.S_CLOSED] = 1.0 if mode == "closed" else 0.0
         for i in range(3):
             self.state[law.S_WIN + i] = 0.0
+        self._regoal()
 
     def check(self, pose: Pose) -> Reachability:
-        """Dry run of a setpoint (as PI's VMO?): the actuators it needs and any violations."""
+        """Dry run of a setpoint (as PI's VMO?) through the model's exact inverse: the
+        actuators it needs and any violations."""
         if not all(math.isfinite(v) for v in pose):
             raise ValueError("pose must be finite")
-        return check(self.kinematics, self.config.stroke, Pose(*pose))
+        return model_check(self.model, self.config.stroke, Pose(*pose))
 
     def set_setpoint(self, pose: Pose) -> None:
         """Move to pose along a shaped path; raises UnreachableError (and changes nothing)
@@ -168,16 +216,21 @@ class Controller:
             offset = [st[law.S_CORR + i] for i in range(3)]  # the path, not a jump
             for i in range(3):
                 st[law.S_CORR + i] = 0.0
+        goal = self._law_goal(self.setpoint)
         start = [law.reference_state(st, i)[0] + offset[i] for i in range(3)]
-        move = self.kinematics.inverse(np.subtract(self.setpoint, start))
+        move = self.kinematics.inverse(np.subtract(goal, start))
         distance_um = float(np.max(np.abs(move)))
         duration = cfg.move_duration_s(distance_um)
-        law.plan_move(st, self.setpoint, duration, offset)
+        law.plan_move(st, goal, duration, offset)
 
     def hold(self) -> None:
         """Stop the move where the reference is now (as GCS's STP, without a halt)."""
         here = self.reference
-        self.setpoint = here
+        user = here
+        if self.mode == "open" and isinstance(self.model, QuadraticModel):
+            user_v = self.model.forward(self.kinematics.inverse(np.asarray(here)))
+            user = Pose(*(float(v) for v in user_v))  # back from law space: F(J⁻¹ r)
+        self.setpoint = user
         law.plan_move(self.state, here, 0.0, (0.0, 0.0, 0.0))
 
     def update(

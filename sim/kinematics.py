@@ -10,18 +10,31 @@ probe transform from another.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
 
 from sim import paper
 from sim.linear import LinearKinematics
+from sim.models import LinearModel, QuadraticModel, model_from_dict
+from sim.models import check as model_check
 from sim.probes import ProbeGeometry, Triple
 from sim.types import FloatArray, Pose
+from sim.workspace import Reachability, StrokeRange
 
 
 @dataclass(frozen=True)
 class StageKinematics(LinearKinematics):
-    """Eq. 3/5's constant-Jacobian maps plus the probe-to-pose transform (``sim.probes``)."""
+    """Eq. 3/5's constant-Jacobian maps plus the probe-to-pose transform (``sim.probes``).
+
+    ``jacobian`` is the applied model's linear part (what the workspace polytopes read);
+    ``model`` is the model itself, whose exact maps the feed-forward and reachability use
+    (None: the constant J).
+    """
 
     probes: ProbeGeometry = field(default_factory=ProbeGeometry)
+    model: LinearModel | QuadraticModel | None = None
 
     @classmethod
     def default(cls) -> StageKinematics:
@@ -33,6 +46,36 @@ class StageKinematics(LinearKinematics):
         cls, jacobian: FloatArray, probes: ProbeGeometry | None = None
     ) -> StageKinematics:
         return cls(jacobian, probes if probes is not None else ProbeGeometry())
+
+    @classmethod
+    def from_model(
+        cls, model: LinearModel | QuadraticModel, probes: ProbeGeometry
+    ) -> StageKinematics:
+        """A calibration's kinematics: its linear part as J, the probe geometry kept."""
+        linear = model.jacobian if isinstance(model, LinearModel) else model.linear
+        return cls(np.array(linear), probes, model)
+
+    @property
+    def exact(self) -> LinearModel | QuadraticModel:
+        """The applied model (the constant J when none was applied)."""
+        return self.model if self.model is not None else LinearModel(self.jacobian)
+
+    def pose_of(self, l_um: ArrayLike) -> Pose:
+        """The pose the model puts at extensions l (µm): F(l), eq. 3 for the linear one."""
+        v = self.exact.forward(np.asarray(l_um, dtype=np.float64))
+        return Pose(float(v[0]), float(v[1]), float(v[2]))
+
+    def check(self, stroke: StrokeRange, pose: Pose) -> Reachability:
+        """Reachability through the model's exact inverse (``sim.models.check``)."""
+        return model_check(self.exact, stroke, pose)
+
+    def model_dict(self) -> dict[str, Any]:
+        """The applied model's JSON form (``sim.models``)."""
+        return self.exact.to_dict()
+
+    @classmethod
+    def from_model_dict(cls, d: Any, probes: ProbeGeometry) -> StageKinematics:
+        return cls.from_model(model_from_dict(d), probes)
 
     def pose_from_probes(self, probe_um: Triple) -> Pose:
         """The end-effector pose the three raw gaps (µm) put it at."""
