@@ -608,8 +608,7 @@ class ControlLoop:
                         )
                 self._ctl.configure(config, model)
                 self.kinematics = kin
-                self.kinematics_version += 1
-            self._snapshot = self._make_snapshot()
+                self.kinematics_version += 1  # published by the next tick, with its targets
 
     def _announce_calibration(self, version: Version, model: Model, source: str) -> dict[str, Any]:
         self.bus.publish("calibration", source, version=version, model_kind=model.kind,

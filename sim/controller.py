@@ -130,7 +130,12 @@ class Controller:
         self.model = model
         self.law_config = config.law_vector()
         self._law_array = np.array(self.law_config)
-        self._regoal()
+        if self._law_goal(self.setpoint) != self._goal():  # a new model: go there, shaped
+            self.set_setpoint(self.setpoint)
+
+    def _goal(self) -> Pose:
+        st = self.state
+        return Pose(float(st[law.S_GOAL]), float(st[law.S_GOAL + 1]), float(st[law.S_GOAL + 2]))
 
     def _law_goal(self, pose: Pose) -> Pose:
         """The law-space goal of a user setpoint: J·F⁻¹(p) in open loop, so the constant-J
@@ -143,13 +148,12 @@ class Controller:
         return Pose(float(v[0]), float(v[1]), float(v[2]))
 
     def _regoal(self) -> None:
-        """Re-express the present setpoint's goal (new model or mode) without a jump: at
+        """Re-express the present setpoint's goal (a mode switch) without a jump: at
         rest the change goes into the correction (r + c, the command, unchanged); during
         a move the rest of the path is re-planned to the new goal."""
         goal = self._law_goal(self.setpoint)
         st = self.state
-        old = [float(st[law.S_GOAL + i]) for i in range(3)]
-        if old == list(goal):
+        if goal == self._goal():
             return
         remaining_s = float(st[law.S_T] - st[law.S_TAU])
         if remaining_s > 1e-12:
