@@ -59,7 +59,9 @@ class LoopSession:
 
     @property
     def kinematics(self) -> PoseMap:
-        return self._loop.kinematics
+        """The applied model's exact forward map (a calibration's, else eq. 5's J), so
+        the points a protocol draws are reachable with what the controller inverts."""
+        return self._loop.kinematics.exact
 
     @property
     def tolerance(self) -> Triple:

@@ -70,8 +70,8 @@ def test_a_quadratic_calibration_from_a_run_cuts_the_open_loop_error(
     after = _open_loop_true_error(client)
     for dof in ("x_um", "y_um", "gamma_urad"):
         assert after[dof] < 0.5 * before[dof], (dof, before, after)
-    events = client.get("/api/events", params={"type": "calibration"}).json()
-    assert any(e.get("type") == "calibration" for e in events.get("events", events))
+    announced = [e for e in loop.bus.since(0) if e.kind == "calibration"]
+    assert [e.data["version"] for e in announced] == [1]
 
 
 def test_export_and_import_round_trip(client: TestClient) -> None:
