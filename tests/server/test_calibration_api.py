@@ -62,7 +62,8 @@ def test_a_quadratic_calibration_from_a_run_cuts_the_open_loop_error(
     r = client.post("/api/calibration", json={"run_id": cal["id"]})
     assert r.status_code == 200, r.text
     body = r.json()
-    assert body["active"] == 1 and body["model"]["kind"] == "quadratic"
+    assert body["active"] == 1
+    assert body["model"]["kind"] == "quadratic"
     reported = body["open_loop_error"]
     assert reported["before_eq5"] == cal["result"]["validation"]["eq5"]
     assert reported["after"] == cal["result"]["validation"]["identified"]
@@ -84,12 +85,14 @@ def test_export_and_import_round_trip(client: TestClient) -> None:
     exported = client.get("/api/calibration/1").json()
     assert model_from_dict(exported["model"]).to_dict() == model_from_dict(model).to_dict()
     assert exported["validation"] == validation
-    again = client.post("/api/calibration",
-                        json={"model": exported["model"], "validation": exported["validation"]})  # fmt: skip
-    assert again.status_code == 200 and again.json()["active"] == 2
+    doc = {"model": exported["model"], "validation": exported["validation"]}
+    again = client.post("/api/calibration", json=doc)
+    assert again.status_code == 200
+    assert again.json()["active"] == 2
     assert client.get("/api/calibration/2").json()["model"] == exported["model"]
     listing = client.get("/api/calibration").json()
-    assert listing["active"] == 2 and [h["version"] for h in listing["history"]] == [1, 2]
+    assert listing["active"] == 2
+    assert [h["version"] for h in listing["history"]] == [1, 2]
     eq5 = client.get("/api/calibration/eq5").json()["model"]
     assert np.array_equal(eq5["jacobian"], J5)
 
@@ -105,7 +108,8 @@ def test_revert_to_eq5_and_back(client: TestClient, loop: ControlLoop) -> None:
     assert np.array_equal(loop.kinematics.jacobian, J5)
     assert loop.step().kinematics_version == v1 + 1  # the next tick publishes it
     r = client.post("/api/calibration/revert", json={"version": 1})
-    assert r.status_code == 200 and r.json()["model"]["kind"] == "quadratic"
+    assert r.status_code == 200
+    assert r.json()["model"]["kind"] == "quadratic"
     assert loop.kinematics.exact.kind == "quadratic"
     assert client.post("/api/calibration/revert", json={"version": 9}).status_code == 404
 
@@ -134,7 +138,9 @@ def test_a_calibration_that_cannot_reach_the_setpoint_is_refused(
     client: TestClient, loop: ControlLoop
 ) -> None:
     pose = J5 @ np.array([8.0, 8.0, 8.0])
-    r = client.post("/api/move", json=dict(zip(("x_um", "y_um", "gamma_urad"), pose.tolist())))
+    r = client.post(
+        "/api/move", json=dict(zip(("x_um", "y_um", "gamma_urad"), pose.tolist(), strict=True))
+    )
     assert r.status_code in (200, 202), r.text
     loop.advance(0.2)
     half = {"kind": "linear", "version": 1, "jacobian": (0.5 * J5).tolist()}
@@ -177,7 +183,9 @@ def test_the_swap_is_atomic_under_a_running_loop(tmp_path: Path) -> None:
         loop: ControlLoop = c.app.state.loop  # type: ignore[attr-defined]
         assert loop.running
         pose = J5 @ np.array([4.0, 6.0, 5.0])
-        r = c.post("/api/move", json=dict(zip(("x_um", "y_um", "gamma_urad"), pose.tolist())))
+        r = c.post(
+            "/api/move", json=dict(zip(("x_um", "y_um", "gamma_urad"), pose.tolist(), strict=True))
+        )
         assert r.status_code in (200, 202), r.text
         loop.wait_on_target(r.json()["move_id"], 5.0)
         models = {0: model_from_dict({"kind": "linear", "version": 1, "jacobian": J5.tolist()}),
@@ -209,4 +217,5 @@ def test_the_swap_is_atomic_under_a_running_loop(tmp_path: Path) -> None:
         assert loop.snapshot().kinematics_version == 20
         assert loop.wait_until(lambda s: s.on_target, 5.0)
         _consistent(loop.snapshot(), models)
-        assert seen > 100 and rest > 0
+        assert seen > 100
+        assert rest > 0
