@@ -78,11 +78,13 @@ class Settings(BaseSettings):
 
 
 ENV_PREFIX = "MICROSTAGE_"
+# Variables of the prefix that are not settings: read by a module of their own.
+OTHER_VARIABLES = frozenset({"MICROSTAGE_KERNEL"})  # sim/plant/aot.py: jit or ahead-of-time
 
 
 def unknown_environment(environ: Mapping[str, str]) -> list[str]:
     """``MICROSTAGE_*`` variables that name no setting: typos, reported rather than ignored."""
-    known = {ENV_PREFIX + name.upper() for name in Settings.model_fields}
+    known = {ENV_PREFIX + name.upper() for name in Settings.model_fields} | OTHER_VARIABLES
     return sorted(k for k in environ if k.upper().startswith(ENV_PREFIX) and k.upper() not in known)
 
 

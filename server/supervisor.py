@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 from server import ipc
-from server.settings import ENV_PREFIX, Settings
+from server.settings import ENV_PREFIX, OTHER_VARIABLES, Settings
 
 log = logging.getLogger(__name__)
 
@@ -117,7 +117,11 @@ class Supervisor:
         self._done = threading.Event()
 
     def _env(self, start_halted: bool) -> dict[str, str]:
-        env = {k: v for k, v in os.environ.items() if not k.startswith(ENV_PREFIX)}
+        env = {
+            k: v
+            for k, v in os.environ.items()
+            if not k.startswith(ENV_PREFIX) or k in OTHER_VARIABLES
+        }
         env.update(
             settings_environment(self.settings, ipc_dir=self.ipc_dir, start_halted=start_halted)
         )
