@@ -28,15 +28,24 @@ PoseErrors = dict[Literal["x_um", "y_um", "gamma_urad"], float]
 Validation = dict[Literal["eq5", "identified"], PoseErrors]
 
 
-class CalibrationIn(BaseModel):
-    """Either a model (``sim.models`` JSON, e.g. an export's ``model``) or a finished
-    calibrate run whose fitted model to apply."""
+class ModelIn(BaseModel):
+    """A model (``sim.models`` JSON, e.g. an export's ``model``), to import and apply."""
 
     model_config = ConfigDict(extra="forbid")
 
-    model: dict[str, Any] | None = Field(None, description="kind, version and parameters")
+    model: dict[str, Any] = Field(description="kind, version and parameters")
     validation: Validation | None = Field(None, description="held-out errors, kept with it")
-    run_id: Annotated[int, Field(ge=1, le=2**62)] | None = None
+
+
+class FromRunIn(BaseModel):
+    """A finished calibrate run whose fitted model to apply."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    run_id: Annotated[int, Field(ge=1, le=2**62)]
+
+
+CalibrationIn = ModelIn | FromRunIn
 
 
 class RevertIn(BaseModel):
@@ -78,7 +87,7 @@ async def get_calibration(loop: LoopDep, settings: SettingsDep) -> dict[str, Any
     }
 
 
-@router.get("/{version}", responses={404: {"description": "no such version"}})
+@router.get("/versions/{version}", responses={404: {"description": "no such version"}})
 async def export_calibration(
     version: Annotated[str, PathParam(pattern=r"^(eq5|\d{1,9})$")], settings: SettingsDep
 ) -> dict[str, Any]:
@@ -127,11 +136,9 @@ def apply_calibration(
     body: CalibrationIn, loop: LoopDep, store: StoreDep, client: ClientDep
 ) -> AppliedOut:
     """Apply a model, or a calibrate run's fit: control, reachability and views swap at once."""
-    if (body.model is None) == (body.run_id is None):
-        raise HTTPException(422, "give either model or run_id")
     model: Any
     validation: dict[str, Any] | None
-    if body.run_id is not None:
+    if isinstance(body, FromRunIn):
         model, validation = _from_run(store, body.run_id)
     else:
         model = body.model

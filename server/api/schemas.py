@@ -124,10 +124,13 @@ class CalibrateRunIn(_Strict):
     settle_s: SettleS = 0.05
 
 
-def _run_kind(value: Any) -> str:
-    """The tag of a run body; a body without ``kind`` is the paper's random-points run."""
-    kind = value.get("kind", "random_points") if isinstance(value, dict) else value.kind
-    return kind if isinstance(kind, str) else "random_points"
+def _run_kind(value: Any) -> str | None:
+    """The tag of a run body; a body without ``kind`` is the paper's random-points run.
+    None (not an object, or a tag that is not text) makes the body invalid: a 422."""
+    kind = value.get("kind", "random_points") if isinstance(value, dict) else None
+    if isinstance(value, BaseModel):
+        kind = getattr(value, "kind", None)
+    return kind if isinstance(kind, str) else None
 
 
 RunIn = Annotated[

@@ -82,18 +82,18 @@ def test_export_and_import_round_trip(client: TestClient) -> None:
     r = client.post("/api/calibration", json={"model": model, "validation": validation})
     assert r.status_code == 200, r.text
     assert r.json()["open_loop_error"]["after"] == validation["identified"]
-    exported = client.get("/api/calibration/1").json()
+    exported = client.get("/api/calibration/versions/1").json()
     assert model_from_dict(exported["model"]).to_dict() == model_from_dict(model).to_dict()
     assert exported["validation"] == validation
     doc = {"model": exported["model"], "validation": exported["validation"]}
     again = client.post("/api/calibration", json=doc)
     assert again.status_code == 200
     assert again.json()["active"] == 2
-    assert client.get("/api/calibration/2").json()["model"] == exported["model"]
+    assert client.get("/api/calibration/versions/2").json()["model"] == exported["model"]
     listing = client.get("/api/calibration").json()
     assert listing["active"] == 2
     assert [h["version"] for h in listing["history"]] == [1, 2]
-    eq5 = client.get("/api/calibration/eq5").json()["model"]
+    eq5 = client.get("/api/calibration/versions/eq5").json()["model"]
     assert np.array_equal(eq5["jacobian"], J5)
 
 
@@ -121,8 +121,8 @@ def test_bad_models_are_refused_and_change_nothing(client: TestClient, loop: Con
         ({"model": {"kind": "cubic", "version": 1}}, "unknown model kind"),
         ({"model": {"kind": "linear", "version": 1, "jacobian": [[1, 2]]}}, "shape"),
         ({"model": folding}, "not be unique"),
-        ({}, "either model or run_id"),
-        ({"model": _quadratic(), "run_id": 1}, "either model or run_id"),
+        ({}, "run_id"),  # neither: the body is a model or a run, by the schema
+        ({"model": _quadratic(), "run_id": 1}, "run_id"),  # both
     ):
         r = client.post("/api/calibration", json=body)
         assert r.status_code == 422, (body, r.text)
