@@ -90,11 +90,21 @@ async def rest_load(c: httpx.AsyncClient, stop: asyncio.Event, rate_hz: float) -
     return n
 
 
-async def junk(c: httpx.AsyncClient, stop: asyncio.Event, out: list[tuple[int, float]]) -> None:
+async def junk(url: str, stop: asyncio.Event, out: list[tuple[int, float]]) -> None:
+    """A 1 MB body announced, its first 64 kB sent: the time until the console answers."""
+    host, port = url.removeprefix("http://").split(":")
+    head = (
+        f"POST /api/move HTTP/1.1\r\nHost: {host}\r\nContent-Type: application/json\r\n"
+        f"Content-Length: {len(JUNK)}\r\n\r\n"
+    ).encode()
     while not stop.is_set():
+        reader, writer = await asyncio.open_connection(host, int(port))
         t0 = time.perf_counter()
-        r = await c.post("/api/move", content=JUNK, headers={"content-type": "application/json"})
-        out.append((r.status_code, time.perf_counter() - t0))
+        writer.write(head + JUNK[:65536])
+        await writer.drain()
+        status = await reader.readline()
+        out.append((int(status.split()[1]), time.perf_counter() - t0))
+        writer.close()
         await asyncio.sleep(0.5)
 
 
@@ -125,7 +135,7 @@ async def load(url: str, seconds: float) -> dict[str, Any]:
         tasks = [asyncio.create_task(ws_reader(url, stop, counts)) for _ in range(50)]
         rest = asyncio.create_task(rest_load(c, stop, 200.0))
         others = [
-            asyncio.create_task(junk(c, stop, junk_out)),
+            asyncio.create_task(junk(url, stop, junk_out)),
             asyncio.create_task(halts(c, stop, halt_out)),
             asyncio.create_task(stats_poll(c, stop, stats)),
         ]
@@ -147,6 +157,7 @@ async def load(url: str, seconds: float) -> dict[str, Any]:
         "rest_requests_per_s": n_rest / elapsed,
         "ws_messages": counts[0],
         "junk_status": sorted({s for s, _ in junk_out}),
+        "junk_refused_p50_ms": float(np.median([t for _, t in junk_out])) * 1e3,
         "junk_refused_max_ms": max(t for _, t in junk_out) * 1e3,
         "halt_round_trip_ms": [round(t * 1e3, 2) for t in halt_out],
     }

@@ -9,6 +9,7 @@ with its settings in the environment (``MICROSTAGE_*``, ``MICROSTAGE_IPC_DIR`` s
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import os
 import signal
@@ -248,6 +249,10 @@ def main() -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: done.set())
     parent = os.getppid()
+    # What exists now (numpy, numba, the plant, the controller) lives for the process: keep
+    # it out of the collector's generations, so a full collection does not pause the loop.
+    gc.collect()
+    gc.freeze()
     if settings.realtime and settings.clock == "wall":
         _serve_threads_first()
     server.start()
