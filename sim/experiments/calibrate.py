@@ -9,6 +9,7 @@ identified model as feed-forward, so the paper's table can be set beside both.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -16,7 +17,7 @@ import numpy as np
 
 from sim import paper
 from sim.calibration import EQ5, Calibration, DesignName, fit, pose_dict, sweep_design
-from sim.engine import CalibrationSettings, measure, run_calibration
+from sim.engine import CalibrationSettings, StageSession, measure, run_calibration
 from sim.engine import design_targets as design_targets  # the CLI and tests import it here
 from sim.engine_kernel import KernelSession
 from sim.experiments.random_points import (
@@ -102,19 +103,28 @@ def calibration_experiment(
 
 
 def simulated_curves(
-    seed: int = 1, readings: int = 20, params: PlantParams | None = None
+    seed: int = 1,
+    readings: int = 20,
+    params: PlantParams | None = None,
+    session: Callable[[], StageSession] | None = None,
 ) -> list[CurveSpec]:
-    """Figure 5's two measured curves, from the simulated stage: what the eddy-current
-    probes read as one PZT extends (the paper's "experiments"), and the linear model with
-    the Jacobian identified from the calibration sweeps ("after calibration")."""
-    l_um, pose = measure(KernelSession(seed, params), sweep_design(DEFAULT_STROKE, 1.0, 1),
-                         readings=readings)  # fmt: skip
+    """Figure 5's two measured curves: what the eddy-current probes read as one PZT extends
+    (the paper's "experiments"), and the linear model with the Jacobian identified from the
+    calibration sweeps ("after calibration"). On the simulated stage unless ``session``
+    gives another (a GCS controller: the same protocol, in real time)."""
+    make = session if session is not None else (lambda: KernelSession(seed, params))
+    l_um, pose = measure(make(), sweep_design(DEFAULT_STROKE, 1.0, 1), readings=readings)
     identified = fit(l_um, pose, "linear").model
 
     def measured(l_um: FloatArray) -> FloatArray:
-        return measure(KernelSession(seed, params), l_um, readings=readings)[1]
+        return measure(make(), l_um, readings=readings)[1]
 
+    name, label = (
+        ("simulated_measured", "simulated stage, eddy-current probes")
+        if session is None
+        else ("measured", "the stage's eddy-current probes")
+    )
     return [
-        CurveSpec("simulated_measured", "simulated stage, eddy-current probes", measured),
+        CurveSpec(name, label, measured),
         CurveSpec("calibrated", "linear model after calibration", identified.forward),
     ]

@@ -110,6 +110,13 @@ def test_every_protocol_runs_over_tcp_on_the_emulator(
         assert len(st["loops"]["open"]["trace"]["t_s"]) > 10
         cal = _cli(capsys, "calibrate", *gcs, "--step-um", "5", "--repeats", "1",
                    "--readings", "3", "--n-holdout", "4")  # fmt: skip
+        sw = _cli(capsys, "sweep", *gcs, "--step-um", "5")
+    names = [c["name"] for c in sw["curves"]]
+    assert names[-2:] == ["measured", "calibrated"]  # Figure 5's measured curve, over TCP
+    measured = sw["curves"][-2]
+    assert len(measured["x_um"]) == len(sw["l_um"]) == 3
+    # PZT1 at 10 µm moves x by about J[0,0] * 10 (eq. 5): the emulated stage, not a model
+    assert measured["x_um"][-1] == pytest.approx(10 * paper.JACOBIAN_EXPERIMENTAL[0, 0], abs=0.5)
     assert cal["source"] == "gcs"
     assert cal["fit"]["n_points"] == 15
     fitted = np.array(cal["fit"]["coefficients"])

@@ -6,6 +6,7 @@ import argparse
 import logging
 from typing import Any
 
+from server.cli.stage_session import add_stage_arguments, sessions
 from sim import paper
 from sim.experiments.sweep import default_curves, sweep
 from sim.plant import DEFAULT_STROKE
@@ -30,17 +31,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--models-only",
         action="store_true",
-        help="leave out the simulated stage's measured and calibrated curves",
+        help="leave out the measured and calibrated curves",
     )
+    add_stage_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     curves = default_curves()
-    if not args.models_only and args.stroke_um <= DEFAULT_STROKE.max_um:
-        from sim.experiments.calibrate import simulated_curves
+    with sessions(args) as factory:
+        if not args.models_only and args.stroke_um <= DEFAULT_STROKE.max_um:
+            from sim.experiments.calibrate import simulated_curves
 
-        curves += simulated_curves()
-    result = sweep(args.pzt, args.stroke_um, args.step_um, curves).to_dict()
+            curves += simulated_curves(session=factory)
+        result = sweep(args.pzt, args.stroke_um, args.step_um, curves).to_dict()
     if args.plot:
         # Imported here: matplotlib is an optional extra and slow to import.
         from server.cli.plotting import plot_sweep
