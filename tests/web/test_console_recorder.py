@@ -71,17 +71,34 @@ def _recorder_routes(page: Any) -> None:
     page.route("**/api/moves/*/trace", trace)
 
 
-def test_without_the_recorder_the_panel_says_so(console: Console) -> None:
-    if TRACE_PATH in console.api("GET", "/openapi.json").json()["paths"]:
-        pytest.skip("this server has the recorder")
-    expect(console.page.get_by_label("Last move note")).to_have_text(
-        "recorder not available on this server"
+def _without_recorder(page: Any) -> None:
+    """Serve the page an API without the recorder, as an older console would be."""
+
+    def openapi(route: Any) -> None:
+        doc = route.fetch().json()
+        doc["paths"].pop(TRACE_PATH, None)
+        doc["paths"].pop("/api/recorder", None)
+        route.fulfill(json=doc)
+
+    page.route("**/openapi.json", openapi)
+    page.route(
+        "**/api/recorder?*", lambda route: route.fulfill(status=404, json={"detail": "Not Found"})
     )
-    console.page.get_by_role("button", name="Show recorder").click()
-    expect(console.page.locator("#rec-status")).to_have_text(
-        "recorder not available on this server"
-    )
-    assert console.errors == []  # probed through /openapi.json: no 404 in the console
+
+
+def test_without_the_recorder_the_panel_says_so(browser: Any, live: str) -> None:
+    from browser_console import open_console
+
+    c = open_console(browser, live, _without_recorder)
+    try:
+        expect(c.page.get_by_label("Last move note")).to_have_text(
+            "recorder not available on this server"
+        )
+        c.page.get_by_role("button", name="Show recorder").click()
+        expect(c.page.locator("#rec-status")).to_have_text("recorder not available on this server")
+        assert c.errors == []  # probed through /openapi.json: no 404 in the console
+    finally:
+        c.page.context.close()
 
 
 def test_last_move_plot_marks_settle_time_and_overshoot(browser: Any, live: str) -> None:
@@ -116,9 +133,8 @@ def test_last_move_plot_marks_settle_time_and_overshoot(browser: Any, live: str)
 
 
 def test_last_move_plot_from_the_live_recorder(console: Console) -> None:
-    """Needs the stage process's recorder (issue 12 part 1): skips on a server without it."""
-    if TRACE_PATH not in console.api("GET", "/openapi.json").json()["paths"]:
-        pytest.skip("this server has no recorder yet (GET /api/moves/{move_id}/trace)")
+    """The stage process's recorder (issue 12 part 1), drawn by the page."""
+    assert TRACE_PATH in console.api("GET", "/openapi.json").json()["paths"]
     r = console.api("POST", "/api/move", x_um=2.0, y_um=0.0, gamma_urad=-380.0, wait=True)
     move_id = r.json()["move_id"]
     page = console.page

@@ -45,11 +45,18 @@ def test_server_restart_under_an_open_page(browser: Any, restartable: tuple[Path
         expect(page.get_by_role("status", name="On target")).to_have_text("on target")
         loads = page.evaluate("() => window.consoleUi.view.loads")
         t_before = page.evaluate("() => window.consoleUi.chart.t.at(-1)")
+        page.evaluate(
+            """() => window.consoleUi.stream.on("stale", () => {
+                 window.__greyWallS = Date.now() / 1000;
+                 window.__greyText = [document.getElementById("ontarget").textContent,
+                   document.querySelector('[aria-label="Stage state"]').textContent];
+               })"""
+        )
         first.__exit__(None, None, None)  # the server stops under the open page
-        t0 = time.monotonic()
-        for name in ("On target", "Stage state"):
-            expect(page.get_by_role("status", name=name)).to_have_text("unknown", timeout=5000)
-        grey_s = time.monotonic() - t0
+        gone_wall_s = time.time()  # by now it is gone: its sockets are closed
+        page.wait_for_function("() => window.__greyWallS !== undefined", timeout=10_000)
+        grey_s = page.evaluate("() => window.__greyWallS") - gone_wall_s
+        assert page.evaluate("() => window.__greyText") == ["unknown", "unknown"]
         expect(page.get_by_role("status", name="Connection")).to_have_text("disconnected")
         expect(page.locator("#readouts")).to_have_class("readouts stale")
         expect(page.get_by_role("status", name="Readouts freshness")).to_contain_text("stale")
@@ -79,8 +86,8 @@ def test_server_restart_under_an_open_page(browser: Any, restartable: tuple[Path
             assert r.status_code == 200
             expect(page.locator("#sp-x")).to_have_text("1.000")
             c.screenshot("restart-back")
-        print(f"badges grey {grey_s:.2f} s after the server stopped (Playwright polls too)")
-        assert grey_s < 3.0  # the page's own bound is 0.8 s of silence; 3 s allows a loaded CI
+        print(f"badges grey {grey_s:+.2f} s from the server's end (negative: while stopping)")
+        assert grey_s < 1.0  # within the second promised, in the page's own event
     finally:
         page.context.close()
 

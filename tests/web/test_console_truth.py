@@ -3,8 +3,6 @@ who did what, and every refusal; a held jog runs up to the workspace's edge."""
 
 from __future__ import annotations
 
-import time
-
 import pytest
 from browser_console import Console
 from playwright.sync_api import expect
@@ -144,13 +142,31 @@ def test_stale_within_a_second_when_the_stream_stops(console: Console) -> None:
     # Without the software-rendered view, so the page's own timers run when they should.
     page.get_by_role("button", name="Hide 3D view").click()
     expect(page.get_by_role("status", name="On target")).to_have_text("on target")
-    t0 = time.monotonic()
-    page.evaluate("() => { window.consoleUi.stream.ws.onmessage = null; }")
-    expect(page.get_by_role("status", name="On target")).to_have_text("unknown", timeout=3000)
-    assert time.monotonic() - t0 < 1.5  # 0.8 s threshold, 0.1 s checks, Playwright's polling
-    expect(page.get_by_role("status", name="Connection")).to_have_text("disconnected")
-    expect(page.locator("#readouts")).to_have_class("readouts stale")
-    expect(page.get_by_label("x on target")).to_have_text("?")
+    # The stale moment is brief by design (the page reconnects 250 ms later), so it is
+    # caught by the stream's own event, with what the page showed then, in page time.
+    page.evaluate(
+        """() => {
+        const ui = window.consoleUi;
+        ui.stream.on("stale", () => {
+          window.__stale = {
+            ms: performance.now() - window.__frozeMs,
+            ontarget: document.getElementById("ontarget").textContent,
+            connection: document.querySelector('[aria-label="Connection"]').textContent,
+            readouts: document.getElementById("readouts").className,
+            x: document.querySelector('[aria-label="x on target"]').textContent,
+          };
+        });
+        window.__frozeMs = performance.now();
+        ui.stream.ws.onmessage = null;
+      }"""
+    )
+    page.wait_for_function("() => window.__stale !== undefined", timeout=5000)
+    seen = page.evaluate("() => window.__stale")
+    assert seen["ms"] < 1000  # within the second promised: 0.8 s of silence, 0.1 s checks
+    assert seen["ontarget"] == "unknown"
+    assert seen["connection"] == "disconnected"
+    assert seen["readouts"] == "readouts stale"
+    assert seen["x"] == "?"
     # It reconnects by itself.
     expect(page.get_by_role("status", name="Connection")).to_have_text("connected")
     expect(page.locator("#readouts")).to_have_class("readouts")

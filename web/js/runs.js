@@ -6,12 +6,23 @@ const POSE_KEYS = ["x_um", "y_um", "gamma_urad"];
 // Fixed decimals per column: µm to the nm (true errors to 0.1 nm), µrad to 0.01.
 const cells = (pose, um) => POSE_KEYS.map((k, i) => fmt(pose && pose[k], i === 2 ? DIGITS.urad : um));
 
+// A calibrate run's held-out open-loop error, eq. 5 against the identified model.
+function resultText(run) {
+  const v = run.result && run.result.validation;
+  if (!v || !v.eq5 || !v.identified) return "";
+  const pair = (k, d) => `${fmt(v.eq5[k], d)} → ${fmt(v.identified[k], d)}`;
+  return ` · held-out open-loop error, eq. 5 → identified: x ${pair("x_um", DIGITS.um)} µm,`
+    + ` y ${pair("y_um", DIGITS.um)} µm, γ ${pair("gamma_urad", DIGITS.urad)} µrad`;
+}
+
 export class Runs {
   constructor() { this.runId = null; this.timer = null; }
 
   show(run) {
     const body = $("run-points").querySelector("tbody");
-    body.replaceChildren(...run.points.map((p) => {
+    // The error table is Tables II/III's; other protocols' points are in their CSV and trace.
+    const rows = run.kind === "random_points" ? run.points : [];
+    body.replaceChildren(...rows.map((p) => {
       const tr = document.createElement("tr");
       const row = [p.idx + 1, p.loop, ...cells(p.desired, 3), ...cells(p.measured, 3),
         ...cells(p.abs_error, 3), ...cells(p.true_abs_error, 4)];
@@ -32,8 +43,8 @@ export class Runs {
     csv.href = `/api/runs/${run.id}/csv`;
     csv.download = `run-${run.id}.csv`;
     csv.hidden = false;
-    $("run-status").textContent = `run ${run.id}: ${run.status}, ${run.points_done} point(s)`
-      + (run.message ? ` — ${run.message}` : "");
+    $("run-status").textContent = `run ${run.id} (${run.kind}): ${run.status}, `
+      + `${run.points_done} point(s)` + (run.message ? ` — ${run.message}` : "") + resultText(run);
     $("run-cancel").disabled = run.status !== "running";
     if (run.status !== "running") { clearInterval(this.timer); this.timer = null; }
   }
@@ -65,8 +76,10 @@ export class Runs {
     body.replaceChildren(...runs.map((r) => {
       const tr = document.createElement("tr");
       const when = new Date(r.created_s * 1000).toLocaleString();
-      const total = r.n * (r.loop === "both" ? 2 : 1); // n points per loop mode
-      for (const v of [r.id, r.status, `${r.points_done}/${total}`, r.loop, r.seed, when]) {
+      // n points per loop mode for Tables II/III; other protocols say only how many so far
+      const done = r.kind === "random_points"
+        ? `${r.points_done}/${r.n * (r.loop === "both" ? 2 : 1)}` : `${r.points_done}`;
+      for (const v of [r.id, `${r.kind}: ${r.status}`, done, r.loop ?? "—", r.seed ?? "—", when]) {
         const td = document.createElement("td"); td.textContent = v; tr.append(td);
       }
       const td = document.createElement("td");
@@ -84,7 +97,13 @@ export class Runs {
     $("run-form").addEventListener("submit", async (e) => {
       e.preventDefault();
       const f = e.target.elements;
-      const body = { kind: "random_points", n: Number(f.n.value), seed: Number(f.seed.value), loop: f.loop.value };
+      const seed = Number(f.seed.value);
+      // Each protocol takes its own fields (the API refuses any other): see docs/api.md.
+      const body = {
+        random_points: { kind: "random_points", n: Number(f.n.value), seed, loop: f.loop.value },
+        sweep: { kind: "sweep", pzt: 1 },
+        calibrate: { kind: "calibrate", design: "random", model: "quadratic", seed },
+      }[f.kind.value];
       const r = await command("POST", "/api/runs", body);
       if (r) { this.follow(r.id); this.list(); }
     });
