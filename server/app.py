@@ -10,7 +10,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import math
 import os
 import time
 from collections.abc import AsyncIterator, Callable
@@ -164,22 +163,12 @@ async def _storage_error(request: Request, exc: Exception) -> JSONResponse:
     return JSONResponse({"detail": str(exc), "error": "StorageError"}, status_code=503)
 
 
-def _finite(value: Any) -> Any:
-    """JSON cannot carry NaN or infinity: echo such an input back as text."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return str(value)
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
-    return value
-
-
 async def _invalid(request: Request, exc: Exception) -> JSONResponse:
-    """422 with pydantic's reasons, safe for the non-finite numbers it refused."""
+    """422 with pydantic's reasons: type, location and message only (never the input, so no
+    non-finite number a client sent can reach the JSON)."""
     assert isinstance(exc, RequestValidationError)
     errors = brief_errors(list(exc.errors()))
-    return JSONResponse({"detail": _finite(jsonable_encoder(errors))}, status_code=422)
+    return JSONResponse({"detail": jsonable_encoder(errors)}, status_code=422)
 
 
 async def _http_error(request: Request, exc: Exception) -> Response:

@@ -121,10 +121,6 @@ class Recorder:
         end = min(end, move.first_tick + longest)
         return self._rows(move.first_tick, end)
 
-    def settled(self, move_id: int) -> bool | None:
-        move = self._moves.get(move_id)
-        return None if move is None else move.settled_tick is not None
-
 
 def select(rows: FloatArray, columns: list[str] | None) -> tuple[list[str], FloatArray]:
     """The named columns of ``rows`` (all when None); raises ValueError for an unknown name."""
