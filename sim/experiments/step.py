@@ -2,12 +2,26 @@
 
 The stage starts at rest (or held at ``start``); at t = 0 the controller gets the new
 setpoint, and the run is recorded every servo period (10 kHz: the flexure modes show,
-not aliased by the 1 kHz outer rate). Settling time is taken on the true pose against its
-final value (mean of the last 10 %), with a band of 2 % of the commanded step or the
-controller's on-target tolerance, whichever is larger; overshoot is the excursion past
-the final value as a percentage of the commanded step, for the DOFs commanded to move
-by more than their tolerance (0 for the others); the final error is against the desired
-pose, which in open loop holds the Jacobian's error.
+not aliased by the 1 kHz outer rate).
+
+The commanded step of a DOF is the new setpoint less the one it was held at (``start``;
+from rest, the pose read at rest), not less the pose read: in open loop that pose holds
+the Jacobian's error, larger than a small step. A DOF is *stepped* when its commanded
+step exceeds the controller's on-target tolerance. Each metric is taken on the true pose
+(the simulator's truth; on hardware the probes, the best pose there is) and the overshoot
+also on the probe readings, each against its own final value (mean of the last 10 %):
+
+- settling: last time outside a band of 2 % of the commanded step (or the on-target
+  tolerance, whichever is larger) around the final value;
+- overshoot (DOF units): for a stepped DOF the largest excursion past the final value in
+  the step's direction; for a DOF not stepped its peak deviation from its final value
+  either way (cross-talk and noise);
+- overshoot %: that excursion as a percentage of the commanded step, for stepped DOFs;
+  0 % for a DOF not stepped, by definition (a percentage of no step means nothing);
+- final error: true pose − desired at the end (in open loop, the Jacobian's error).
+
+The probe readings carry 25 nm of noise each (x), so their overshoot has a floor of about
+3σ over a run of readings; the truth's floor is the estimate's noise in closed loop.
 """
 
 from __future__ import annotations
@@ -38,41 +52,72 @@ def pzt_step_pose(pzt: int, um: float, config: ControllerConfig | None = None) -
     return Pose(*(float(v) for v in cfg.jacobian @ ext))
 
 
+Triple = tuple[float, float, float]
+
+
 @dataclass(frozen=True)
 class StepMetrics:
-    settling_s: tuple[float, float, float]  # per DOF; 0 when the DOF does not move
-    overshoot_percent: tuple[float, float, float]
+    """The figures of one step response; per-DOF triples (x µm, y µm, γ µrad); see the
+    module docstring for each definition."""
+
+    settling_s: Triple  # true pose; 0 when it never leaves the band
+    overshoot_percent: Triple  # true pose; 0 for a DOF not stepped
     final_error: Pose  # true − desired at the end
     on_target_s: float | None  # first time from which the controller's ONT stays true
+    commanded_step: Triple = (0.0, 0.0, 0.0)  # desired − the setpoint it was held at
+    stepped: tuple[bool, bool, bool] = (False, False, False)  # |commanded step| > tolerance
+    overshoot: Triple = (0.0, 0.0, 0.0)  # true pose, DOF units (peak deviation if not stepped)
+    measured_overshoot_percent: Triple = (0.0, 0.0, 0.0)  # the same on the probe readings
+    measured_overshoot: Triple = (0.0, 0.0, 0.0)
+
+
+def _overshoot(y: FloatArray, step: float, stepped: bool) -> tuple[float, float]:
+    """(excursion in the DOF's unit, % of the step) of one signal against its final value
+    (mean of the last 10 %): past it in the step's direction when stepped, else either way."""
+    final = float(y[-max(1, len(y) // 10) :].mean())
+    if not stepped:
+        return float(np.max(np.abs(y - final))), 0.0
+    past = max(0.0, float(np.max(np.sign(step) * (y - final))))
+    return past, past / abs(step) * 100.0
+
+
+def _settling(t_s: FloatArray, y: FloatArray, band: float) -> float:
+    """Last time outside ``band`` around the final value (0 if never outside)."""
+    final = y[-max(1, len(y) // 10) :].mean()
+    outside = np.nonzero(np.abs(y - final) > band)[0]
+    return float(t_s[outside[-1]]) if len(outside) else 0.0
+
+
+def _on_target_s(t_s: FloatArray, on_target: FloatArray) -> float | None:
+    """First time from which the controller's on-target stays true (None: not at the end)."""
+    off = np.nonzero(on_target < 0.5)[0]
+    if len(off) == 0:
+        return 0.0
+    if off[-1] + 1 < len(t_s):
+        return float(t_s[off[-1] + 1])
+    return None
 
 
 def _metrics(trace: Series, start: FloatArray, desired: Pose, tol: Sequence[float]) -> StepMetrics:
-    y = trace.true_pose
-    tail = max(1, len(y) // 10)
-    final = y[-tail:].mean(axis=0)
-    settling, overshoot = [], []
+    """The metrics of ``trace``, a step from the setpoint ``start`` to ``desired``."""
+    steps = [float(desired[k] - start[k]) for k in range(3)]
+    stepped = [abs(steps[k]) > max(tol[k], _MIN_STEP) for k in range(3)]
+    settling, true_os, meas_os = [], [], []
     for k in range(3):
-        step = desired[k] - start[k]
-        band = max(_BAND_FRACTION * abs(step), tol[k])
-        outside = np.nonzero(np.abs(y[:, k] - final[k]) > band)[0]
-        settling.append(float(trace.t_s[outside[-1]]) if len(outside) else 0.0)
-        if abs(step) <= max(tol[k], _MIN_STEP):
-            overshoot.append(0.0)
-            continue
-        past = np.max(np.sign(step) * (y[:, k] - final[k]))
-        overshoot.append(float(max(0.0, past) / abs(step) * 100.0))
-    off = np.nonzero(trace.on_target < 0.5)[0]
-    if len(off) == 0:
-        ont: float | None = 0.0
-    elif off[-1] + 1 < len(trace.t_s):
-        ont = float(trace.t_s[off[-1] + 1])
-    else:
-        ont = None
+        band = max(_BAND_FRACTION * abs(steps[k]), tol[k])
+        settling.append(_settling(trace.t_s, trace.true_pose[:, k], band))
+        true_os.append(_overshoot(trace.true_pose[:, k], steps[k], stepped[k]))
+        meas_os.append(_overshoot(trace.sensor_pose[:, k], steps[k], stepped[k]))
     return StepMetrics(
-        (settling[0], settling[1], settling[2]),
-        (overshoot[0], overshoot[1], overshoot[2]),
-        Pose(*(y[-1] - np.array(desired)).tolist()),
-        ont,
+        settling_s=(settling[0], settling[1], settling[2]),
+        overshoot_percent=(true_os[0][1], true_os[1][1], true_os[2][1]),
+        final_error=Pose(*(trace.true_pose[-1] - np.array(desired)).tolist()),
+        on_target_s=_on_target_s(trace.t_s, trace.on_target),
+        commanded_step=(steps[0], steps[1], steps[2]),
+        stepped=(stepped[0], stepped[1], stepped[2]),
+        overshoot=(true_os[0][0], true_os[1][0], true_os[2][0]),
+        measured_overshoot_percent=(meas_os[0][1], meas_os[1][1], meas_os[2][1]),
+        measured_overshoot=(meas_os[0][0], meas_os[1][0], meas_os[2][0]),
     )
 
 
@@ -105,9 +150,11 @@ def step_on(
     duration_s: float,
     start: Pose | None = None,
 ) -> StepRun:
-    """The step response in one loop mode on any stage session, with its metrics."""
+    """The step response in one loop mode on any stage session, with its metrics: the
+    commanded step is from ``start`` (the setpoint held), or from the pose read at rest."""
     trace, origin = step_series(session, desired, mode, duration_s, start)
-    return StepRun(mode, trace, _metrics(trace, origin, desired, session.tolerance))
+    held = origin if start is None else np.asarray(start, dtype=np.float64)
+    return StepRun(mode, trace, _metrics(trace, held, desired, session.tolerance))
 
 
 @dataclass(frozen=True)
@@ -137,8 +184,13 @@ def _pose(p: Sequence[float]) -> dict[str, float]:
 def _run_dict(r: StepRun) -> dict[str, Any]:
     m, t = r.metrics, r.trace
     return {
+        "commanded_step": _pose(m.commanded_step),
+        "stepped": dict(zip(POSE_FIELDS, m.stepped, strict=True)),
         "settling_s": _pose(m.settling_s),
         "overshoot_percent": _pose(m.overshoot_percent),
+        "overshoot": _pose(m.overshoot),
+        "measured_overshoot_percent": _pose(m.measured_overshoot_percent),
+        "measured_overshoot": _pose(m.measured_overshoot),
         "final_error": _pose(m.final_error),
         "on_target_s": m.on_target_s,
         "trace": {
@@ -160,14 +212,16 @@ def step(
     start: Pose | None = None,
     config: ControllerConfig | None = None,
     sessions: Callable[[], StageSession] | None = None,
+    params: PlantParams | None = None,
 ) -> StepResult:
     """The step response in each loop mode (pzt/um only label a PZT step); on
-    ``sessions()`` (e.g. a GCS stage, from rest or ``start``) instead of the simulator."""
+    ``sessions()`` (e.g. a GCS stage, from rest or ``start``) instead of the simulator,
+    else on a simulated stage built from ``params``."""
     if not (np.isfinite(duration_s) and duration_s > 0):
         raise ValueError("require duration_s > 0")
     if sessions is not None:
         origin = start if start is not None else Pose(0.0, 0.0, 0.0)
         runs = tuple(step_on(sessions(), desired, m, duration_s, origin) for m in loops)
         return StepResult(desired, pzt, um, duration_s, runs, start)
-    runs = tuple(step_run(desired, m, duration_s, seed, None, config, start) for m in loops)
+    runs = tuple(step_run(desired, m, duration_s, seed, params, config, start) for m in loops)
     return StepResult(desired, pzt, um, duration_s, runs, start)
