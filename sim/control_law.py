@@ -15,10 +15,12 @@ One update at the outer rate, per DOF (x µm, y µm, γ µrad):
    jerk is bounded (``plan_move``, done when the setpoint changes).
 2. **Model error estimate** ê of (probe pose − J·gauge), the error of the Jacobian
    feed-forward at the present point: a scalar Kalman filter. Its process noise grows
-   with the stage's motion (the model error is a function of the position), and so does
-   its reading noise: while the stage moves, gauge and probes disagree by the flexure's
-   dynamic deflection and their sampling skew. So it keeps the last point's error during
-   a move, learns the new one as soon as the stage stops, and then averages the probes.
+   with the stage's motion (the model error is a function of the position; each DOF
+   counts every actuator's motion through its row of J, so a move in x alone makes y and
+   γ relearn too), and so does its reading noise: while the stage moves, gauge and
+   probes disagree by the flexure's dynamic deflection and their sampling skew. So it
+   keeps the last point's error during a move, learns the new one as soon as the stage
+   stops, and then averages the probes.
 3. **Correction** c → −ê at ``ki_per_s`` (closed loop); held in open loop. Nothing
    integrates the pose error itself, so nothing winds up when an actuator saturates.
 4. **Feed-forward** targets = clip(J⁻¹ (r + c)) (Figure 6's inverse Jacobian).
@@ -118,14 +120,26 @@ def control_law_step(
     closed = st[S_CLOSED] > 0.5 and has_sensor
     alpha = min(1.0, cfg[C_KI] * dt_s)
     g0, g1, g2 = strain_um[0], strain_um[1], strain_um[2]
+    # The actuators' motion since the last update, d = J⁻¹ Δ(J·gauge): it changes every
+    # DOF's model error (each gauge curve enters all three rows), not only the DOF moved.
+    m0 = cfg[C_J] * g0 + cfg[C_J + 1] * g1 + cfg[C_J + 2] * g2
+    m1 = cfg[C_J + 3] * g0 + cfg[C_J + 4] * g1 + cfg[C_J + 5] * g2
+    m2 = cfg[C_J + 6] * g0 + cfg[C_J + 7] * g1 + cfg[C_J + 8] * g2
+    dm0, dm1, dm2 = m0 - st[S_PREV], m1 - st[S_PREV + 1], m2 - st[S_PREV + 2]
+    st[S_PREV], st[S_PREV + 1], st[S_PREV + 2] = m0, m1, m2
+    d0 = cfg[C_JINV] * dm0 + cfg[C_JINV + 1] * dm1 + cfg[C_JINV + 2] * dm2
+    d1 = cfg[C_JINV + 3] * dm0 + cfg[C_JINV + 4] * dm1 + cfg[C_JINV + 5] * dm2
+    d2 = cfg[C_JINV + 6] * dm0 + cfg[C_JINV + 7] * dm1 + cfg[C_JINV + 8] * dm2
     for i in range(3):
         r = st[S_P0 + i] + s * (
             st[S_V0 + i]
             + s * (st[S_A0 + i] + s * (st[S_C3 + i] + s * (st[S_C4 + i] + s * st[S_C5 + i])))
         )
-        m = cfg[C_J + 3 * i] * g0 + cfg[C_J + 3 * i + 1] * g1 + cfg[C_J + 3 * i + 2] * g2
-        moved = m - st[S_PREV + i]
-        st[S_PREV + i] = m
+        m = m0 if i == 0 else (m1 if i == 1 else m2)
+        # Motion as DOF i sees it, its row's terms without their cancellation: a pure x
+        # move shifts y's model error too, though J·gauge in y stays put.
+        jr = C_J + 3 * i
+        moved = abs(cfg[jr] * d0) + abs(cfg[jr + 1] * d1) + abs(cfg[jr + 2] * d2)
         var = st[S_VAR + i] + cfg[C_Q + i] + cfg[C_DRIFT] * moved * moved
         est = st[S_EST + i]
         if has_sensor:  # Kalman update of the model error with this probe reading

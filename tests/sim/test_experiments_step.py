@@ -114,3 +114,17 @@ def test_without_noise_the_controller_overshoots_no_step_by_more_than_1_percent(
         assert run.metrics.stepped[dof]
         assert run.metrics.overshoot_percent[dof] < 1.0, run.mode
         assert run.metrics.on_target_s is not None
+
+
+@pytest.mark.parametrize(
+    "desired", [Pose(10.0, 0.0, -382.0), Pose(1.0, 0.0, -382.0), Pose(0.0, 5.0, -382.0)]
+)
+def test_closed_loop_on_target_means_the_truth_is_within_tolerance(desired: Pose) -> None:
+    # A move in x alone changes y's and γ's model error too: their estimates must relearn
+    # it before on-target, not trust the old point's (y was 0.065 µm off at on-target).
+    run = step(desired, loops=("closed",), start=MID, params=QUIET).runs[0]
+    ont = run.metrics.on_target_s
+    assert ont is not None
+    after = run.trace.t_s >= ont - 1e-9
+    err = np.abs(run.trace.true_pose[after] - np.array(desired))
+    assert np.all(err <= np.array((0.08, 0.04, 0.45))), err.max(axis=0)
