@@ -8,4 +8,5 @@ EXPERIMENT_MODULES: tuple[str, ...] = (
     "server.cli.experiments.calibrate",
     "server.cli.experiments.ablation",
     "server.cli.experiments.step",
+    "server.cli.experiments.bode",
 )
