@@ -41,6 +41,7 @@ from server.api import (
     recorder,
     runs,
     state,
+    view,
     ws,
 )
 from server.api.convert import StateEncoder, violation_out
@@ -228,7 +229,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_exception_handler(StorageError, _storage_error)  # issue 10: loud, JSON 503
     app.add_exception_handler(RequestValidationError, _invalid)
     app.add_exception_handler(StarletteHTTPException, _http_error)
-    routers = (state, motion, runs, ws, controller, recorder, control, events, reach, calibration)
+    routers = (state, motion, runs, ws, controller, recorder, control, events, reach, calibration,
+               view)  # fmt: skip
     for module in routers:
         app.include_router(module.router)
     install_docs(app)

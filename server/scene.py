@@ -85,6 +85,7 @@ class StageScene:
         self._stop = threading.Event()
         self._render_lock = threading.Lock()
         self._thread: threading.Thread | None = None
+        self._hidden_pages: set[str] = set()  # page keys whose tab is hidden (under _views_lock)
 
     @property
     def socket_path(self) -> Path:
@@ -167,7 +168,9 @@ class StageScene:
         for name, at in (("+x", (-30.0, -40.0, 0.1)), ("+y", (-40.0, -30.0, 0.1))):
             sc.add_label(f"/labels/{name}", name, position=at, anchor="center-center")
 
-    def add_view(self, target: scene_view.SceneTarget, key: int | str) -> View:
+    def add_view(
+        self, target: scene_view.SceneTarget, key: int | str, page_key: str | None = None
+    ) -> View:
         """A viewer's moving drawing and controls in ``target`` (a client, or the server)."""
         view = View(
             target,
@@ -176,6 +179,7 @@ class StageScene:
             click_gamma_urad=self.click_gamma_urad,
             max_rate_hz=self.rate_hz,
             prefix="" if isinstance(target, viser.ClientHandle) else f"/view_{key}",
+            page_key=page_key,
         )
         view.handles["gamma_from_setpoint"].on_click(
             lambda _: view.set_click_gamma(self._loop.snapshot().setpoint.gamma_urad)
@@ -183,11 +187,32 @@ class StageScene:
         with self._render_lock:
             view.render(self._loop.snapshot())
         with self._views_lock:
+            # A page that reloads its view while hidden (a restart) keeps its lower rate.
+            view.tab_hidden = page_key is not None and page_key in self._hidden_pages
             self.views[key] = view
         return view
 
+    def set_tab_hidden(self, page_key: str, hidden: bool) -> list[View]:
+        """A page's tab was hidden or shown: its views' rate drops or comes back; the views
+        (none: no viewer of that page is connected, and nothing is remembered)."""
+        with self._views_lock:
+            views = [v for v in self.views.values() if v.page_key == page_key]
+            if hidden and views:
+                self._hidden_pages.add(page_key)
+            else:
+                self._hidden_pages.discard(page_key)
+            for view in views:
+                view.tab_hidden = hidden
+        return views
+
+    def page_views(self, page_key: str) -> list[View]:
+        """The views a page's view key names (one, unless the page reloaded it just now)."""
+        with self._views_lock:
+            return [v for v in self.views.values() if v.page_key == page_key]
+
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        view = self.add_view(client, client.client_id)
+        page_key = viser_uds.client_view_key(self.server, client.client_id)
+        view = self.add_view(client, client.client_id, page_key)
         # The browser keeps its factor across reloads (per origin, in its localStorage).
         try:
             saved = client.local_storage.get_item(
@@ -206,7 +231,10 @@ class StageScene:
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._views_lock:
-            self.views.pop(client.client_id, None)
+            view = self.views.pop(client.client_id, None)
+            key = None if view is None else view.page_key
+            if key is not None and not any(v.page_key == key for v in self.views.values()):
+                self._hidden_pages.discard(key)
 
     # --- clicks ---------------------------------------------------------------------
 

@@ -34,6 +34,10 @@ PRESETS = ("×1", "×30", "×300", "×1000", "×5000")
 # update, and the probes' noise changes every update, so this rate is the view's cost:
 # on software WebGL 30 Hz could freeze a page for seconds (docs/console.md has figures).
 RATES_HZ = ("10", "30", "2")
+# While its page's tab is hidden a view gets this rate: nobody looks, and a hidden tab's
+# browser throttles it anyway, but the frames would queue and be replayed when it shows.
+# One a second keeps it current, so it is live the moment the tab shows, with no reload.
+HIDDEN_TAB_RATE_HZ = 1.0
 STORAGE_KEY = "microstage.exaggeration"  # the browser remembers its factor across reloads
 
 
@@ -67,8 +71,10 @@ class View:
         click_gamma_urad: float,
         max_rate_hz: float,
         prefix: str = "",
+        page_key: str | None = None,
     ) -> None:
         self.target = target
+        self.page_key = page_key  # the page's view key (``server.viser_proxy``), if it sent one
         self._prefix = prefix  # names must differ between views in one scope
         self._workspace = workspace_xy_um
         self._stroke = stroke_um
@@ -76,6 +82,7 @@ class View:
         self.exaggeration = drawing.EXAGGERATION_DEFAULT
         self.click_gamma_urad = float(click_gamma_urad)
         self.paused = False
+        self.tab_hidden = False  # its page says its tab is hidden (PUT /api/view/{key})
         self.max_rate_hz = max_rate_hz
         self.rate_hz = min(float(RATES_HZ[0]), max_rate_hz)
         self.drawn_factor = drawing.EXAGGERATION_DEFAULT  # what the last frame used
@@ -189,9 +196,15 @@ class View:
 
     # --- rendering (the render thread) -----------------------------------------------
 
+    @property
+    def effective_rate_hz(self) -> float:
+        """Frames per second it gets now: its chosen rate, lowered while its tab is hidden."""
+        return min(self.rate_hz, HIDDEN_TAB_RATE_HZ) if self.tab_hidden else self.rate_hz
+
     def due(self, now_s: float) -> bool:
         """Whether this view wants a frame now: not paused, and its period has passed."""
-        return not self.paused and now_s - self._last_frame_s >= 1.0 / self.rate_hz - 1e-3
+        period_s = 1.0 / self.effective_rate_hz
+        return not self.paused and now_s - self._last_frame_s >= period_s - 1e-3
 
     def render(self, snap: StateSnapshot) -> bool:
         """Draw ``snap`` if anything this view shows changed; True when a frame was sent."""

@@ -8,6 +8,11 @@ subprotocol ``viser-v<version>`` is passed through unchanged: viser refuses a cl
 without it. Each bridged websocket names its browser's operator to viser in a header
 (clicks are logged with it) and is logged itself, with the browser's address. The token
 check is injected (the app passes ``server.security``'s).
+
+A page loads its view from ``/viser/v/<view key>/`` (a random key of its own), so the
+client's websocket opens at ``/viser/v/<view key>`` and the proxy names that key to viser
+too (``viser_uds.VIEW_HEADER``): ``PUT /api/view/<key>`` can then find that page's viewer,
+e.g. to lower its rate while the tab is hidden. The key only routes; it grants nothing.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import re
 from collections.abc import Callable
 
 import httpx
@@ -32,6 +38,8 @@ log = logging.getLogger(__name__)
 TokenCheck = Callable[[HTTPConnection], bool]
 POLICY_VIOLATION = 1008  # websocket close code: the token was missing or wrong
 _PASSED_HEADERS = ("content-type", "content-encoding", "content-length", "cache-control")
+VIEW_KEY_PATTERN = "^[A-Za-z0-9_-]{8,64}$"
+_KEYED_PATH = re.compile(r"^v/([A-Za-z0-9_-]{8,64})/(.*)$", re.DOTALL)
 
 
 def viser_socket(conn: HTTPConnection) -> str | None:
@@ -49,7 +57,7 @@ def _peer(conn: HTTPConnection) -> str:
 
 
 def build_router(token_ok: TokenCheck) -> APIRouter:
-    """Routes ``GET /viser``, ``GET /viser/{path}`` and websocket ``/viser``."""
+    """Routes ``GET /viser`` and ``/viser/{path}``, websockets ``/viser`` and ``/viser/v/{key}``."""
     router = APIRouter(include_in_schema=False)
 
     @router.get("/viser")
@@ -60,17 +68,30 @@ def build_router(token_ok: TokenCheck) -> APIRouter:
 
     @router.get("/viser/{path:path}")
     async def viser_http(path: str, request: Request) -> Response:
-        """The viser client's files, fetched from the loopback server as they are."""
+        """The viser client's files, fetched from the loopback server as they are (under a
+        page's ``v/<view key>/`` too: the client loads its files relative to its page)."""
         if not token_ok(request):
             raise HTTPException(401, "missing or wrong access token")
         sock = viser_socket(request)
         if sock is None:
             raise HTTPException(503, "the 3D view is not running (view3d is off)")
-        return await _fetch(sock, path, request)
+        keyed = _KEYED_PATH.match(path)
+        return await _fetch(sock, keyed.group(2) if keyed else path, request)
 
     @router.websocket("/viser")
     async def viser_ws(websocket: WebSocket) -> None:
         """Pump frames both ways between the browser and viser, until either side closes."""
+        await _serve_ws(websocket, None)
+
+    @router.websocket("/viser/v/{view_key}")
+    async def viser_ws_keyed(websocket: WebSocket, view_key: str) -> None:
+        """The same, for a page's own view key (``PUT /api/view/{key}`` finds its viewer)."""
+        if re.fullmatch(VIEW_KEY_PATTERN, view_key) is None:
+            await websocket.close(code=POLICY_VIOLATION, reason="bad view key")
+            return
+        await _serve_ws(websocket, view_key)
+
+    async def _serve_ws(websocket: WebSocket, view_key: str | None) -> None:
         if not token_ok(websocket):
             await websocket.close(code=POLICY_VIOLATION, reason="missing or wrong access token")
             return
@@ -82,7 +103,7 @@ def build_router(token_ok: TokenCheck) -> APIRouter:
         who, peer = _who(websocket), _peer(websocket)
         bus.publish("viser_open", f"{who}#viser", client=peer)
         try:
-            await _bridge(websocket, sock, who)
+            await _bridge(websocket, sock, who, view_key)
         finally:
             bus.publish("viser_close", f"{who}#viser", client=peer)
 
@@ -108,13 +129,16 @@ async def _fetch(sock: str, path: str, request: Request) -> Response:
     return Response(body, status_code=upstream.status_code, headers=passed)
 
 
-async def _bridge(websocket: WebSocket, sock: str, who: str) -> None:
+async def _bridge(websocket: WebSocket, sock: str, who: str, view_key: str | None) -> None:
     offered = list(websocket.scope.get("subprotocols", []))
+    headers = {viser_uds.CLIENT_HEADER: who}
+    if view_key is not None:
+        headers[viser_uds.VIEW_HEADER] = view_key
     try:
         upstream = await unix_connect(
             sock,
             "ws://viser/",
-            additional_headers={viser_uds.CLIENT_HEADER: who},
+            additional_headers=headers,
             subprotocols=[websockets.Subprotocol(p) for p in offered] or None,
             max_size=None,
             compression=None,

@@ -9,7 +9,8 @@ any other host is passed to the real ``serve``. The socket lives in a fresh 0700
 directory and is 0600: no other user can connect, and nothing listens on TCP. The
 ``/viser/`` proxy connects through it (``socket_path``) after checking the token, Host
 and Origin, and names the browser's operator in a header that ``client_identity`` reads
-back for a click, so the event log says who clicked.
+back for a click, so the event log says who clicked, and the page's view key in another
+(``client_view_key``), so the page can lower its own view's rate while its tab is hidden.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ import websockets.asyncio.server as ws_server
 
 UNIX_PREFIX = "unix:"
 CLIENT_HEADER = "x-microstage-client"  # set by the proxy: whose browser this connection is
+VIEW_HEADER = "x-microstage-view"  # set by the proxy: which page's 3D view (its view key)
 SOCKET_NAME = "viser.sock"
 _MAX_PATH = 100  # sun_path holds 108 bytes on Linux
 _install_lock = threading.Lock()
@@ -116,9 +118,18 @@ def install() -> None:
 
 def client_identity(viser_server: Any, client_id: int) -> str | None:
     """Who the proxy said a viser client is (its ``X-Microstage-Client``), None if unknown."""
+    return _client_header(viser_server, client_id, CLIENT_HEADER)
+
+
+def client_view_key(viser_server: Any, client_id: int) -> str | None:
+    """The page a viser client belongs to (its ``X-Microstage-View``), None if unknown."""
+    return _client_header(viser_server, client_id, VIEW_HEADER)
+
+
+def _client_header(viser_server: Any, client_id: int, name: str) -> str | None:
     live = getattr(getattr(viser_server, "_websock_server", None), "_live_connections", {})
     connection = live.get(client_id)
     if connection is None or connection.request is None:
         return None
-    value = connection.request.headers.get(CLIENT_HEADER)
+    value = connection.request.headers.get(name)
     return None if value is None else str(value)

@@ -116,3 +116,19 @@ def test_view_off_answers_503(tmp_path: Path) -> None:
         r = httpx.get(f"{url}/viser/")
     assert r.status_code == 503
     assert "3D view" in r.json()["detail"]
+
+
+def test_a_pages_keyed_view_loads_through_the_proxy(live: str) -> None:
+    """/viser/v/<key>/ serves the same client and its websocket the same scene (that the key
+    reaches the viewer is end to end in tests/web: viser registers only a real client)."""
+    page = httpx.get(f"{live}/viser/v/abcdefgh12/", headers={"accept-encoding": "identity"})
+    assert page.status_code == 200
+    assert "<title>Viser</title>" in page.text
+    url = live.replace("http://", "ws://") + "/viser/v/abcdefgh12"
+    with connect(url, subprotocols=[SUBPROTOCOL], open_timeout=10) as ws:
+        assert ws.subprotocol == SUBPROTOCOL
+        assert isinstance(ws.recv(timeout=10), bytes)
+    assert httpx.get(f"{live}/api/view/abcdefgh12").status_code == 404  # no viewer now
+    bad = live.replace("http://", "ws://") + "/viser/v/bad!key"
+    with pytest.raises(Exception):  # noqa: B017,PT011 - closed before accept: a refused handshake
+        connect(bad, subprotocols=[SUBPROTOCOL], open_timeout=10).recv(timeout=5)

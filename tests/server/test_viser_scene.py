@@ -18,7 +18,7 @@ from numpy.testing import assert_allclose
 from server.app import create_app
 from server.loop import ControlLoop
 from server.scene import StageScene, refusal_text
-from server.scene_view import View
+from server.scene_view import HIDDEN_TAB_RATE_HZ, View
 from server.settings import Settings
 from sim import drawing
 from sim.types import Pose
@@ -184,3 +184,32 @@ def test_refusal_text_reads_the_loop_check(loop: ControlLoop) -> None:
     text = refusal_text(loop.check(Pose(200.0, 0.0, -380.0)))
     assert text is not None
     assert text.startswith("PZT")
+
+
+def test_a_hidden_tab_lowers_only_its_own_pages_view(client: TestClient, scene: StageScene) -> None:
+    mine = scene.add_view(scene.server, "mine", page_key="page-one-key")
+    other = scene.add_view(scene.server, "theirs", page_key="page-two-key")
+    mine.set_rate(30.0)
+    other.set_rate(30.0)
+    assert scene.set_tab_hidden("page-one-key", True) == [mine]
+    assert (mine.effective_rate_hz, other.effective_rate_hz) == (HIDDEN_TAB_RATE_HZ, 30.0)
+    mine.render(scene._loop.snapshot())
+    # A frame a second: not due half a second after its last frame, due a second after.
+    now = time.monotonic()
+    assert not mine.due(now + 0.5)
+    assert mine.due(now + 1.0)
+    assert other.due(now + 0.05)
+    # Through the API: the page's own key, its state back; unknown keys 404, bad ones 422.
+    r = client.put("/api/view/page-one-key", json={"hidden": False})
+    assert r.status_code == 200, r.text
+    assert r.json()["tab_hidden"] is False
+    assert r.json()["effective_rate_hz"] == 30.0
+    assert mine.effective_rate_hz == 30.0
+    assert client.put("/api/view/nobody-here", json={"hidden": True}).status_code == 404
+    assert client.get("/api/view/no").status_code == 422  # shorter than a key
+    assert client.put("/api/view/page-one-key", json={"hidden": "yes"}).status_code == 422
+    # A view that reconnects under a key hidden just now starts at the hidden rate.
+    scene.set_tab_hidden("page-two-key", True)
+    again = scene.add_view(scene.server, "theirs-again", page_key="page-two-key")
+    assert again.tab_hidden
+    assert client.get("/api/view/page-two-key").json()["viewers"] == 2

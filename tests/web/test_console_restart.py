@@ -118,18 +118,68 @@ def test_3d_view_hides_and_each_viewer_keeps_its_factor(console: Console) -> Non
     expect(frame.get_by_text("Drawn at ×30.", exact=False)).to_be_visible()
 
 
-def test_view_is_unloaded_while_the_tab_is_hidden(console: Console) -> None:
+HIDE_JS = """h => { Object.defineProperty(document, 'hidden', {value: h, configurable: true});
+                   document.dispatchEvent(new Event('visibilitychange')); }"""
+
+
+def _frames_in(counter: list[int], c: Console, seconds: float) -> int:
+    """viser messages this page's view received over ``seconds`` (a rate, not an absence)."""
+    before = counter[0]
+    c.page.wait_for_timeout(seconds * 1000)
+    return counter[0] - before
+
+
+def test_view_rate_drops_while_the_tab_is_hidden(console: Console) -> None:
+    """Hidden: the page's own viewer gets a frame a second, the view stays loaded; shown:
+    the full rate is back at once, with no reload."""
     page = console.page
+    received = [0]
+    page.on(
+        "websocket",
+        lambda ws: (
+            ws.on("framereceived", lambda _: received.__setitem__(0, received[0] + 1))
+            if "/viser/v/" in ws.url
+            else None
+        ),
+    )
+    page.reload()  # so the listener sees the view's websocket from its start
     expect(page.frame_locator("#view3d").get_by_text("Connected", exact=True)).to_be_visible(
         timeout=30_000
     )
-    hide = """h => { Object.defineProperty(document, 'hidden', {value: h, configurable: true});
-                     document.dispatchEvent(new Event('visibilitychange')); }"""
-    page.evaluate(hide, True)
-    expect(page.locator("#view3d")).to_have_attribute("src", "about:blank", timeout=30_000)
-    expect(page.locator("#view-note")).to_contain_text("tab was hidden")
-    page.evaluate(hide, False)
-    expect(page.locator("#view3d")).to_have_attribute("src", "/viser/")
+    src = page.locator("#view3d").get_attribute("src")
+    assert src is not None
+    assert src.startswith("/viser/v/")
+    key = src.split("/")[3]
+    shown = console.api("GET", f"/api/view/{key}").json()
+    assert (shown["tab_hidden"], shown["effective_rate_hz"]) == (False, 10.0)
+    visible_frames = _frames_in(received, console, 3.0)
+
+    page.evaluate(HIDE_JS, True)
+    deadline = time.monotonic() + 15
+    while not console.api("GET", f"/api/view/{key}").json()["tab_hidden"]:
+        assert time.monotonic() < deadline, "the page never told the server its tab is hidden"
+        page.wait_for_timeout(100)
+    hidden = console.api("GET", f"/api/view/{key}").json()
+    assert hidden["effective_rate_hz"] == 1.0
+    assert hidden["viewers"] == 1
+    f0 = hidden["frames"]
+    hidden_frames = _frames_in(received, console, 3.0)
+    sent_hidden = console.api("GET", f"/api/view/{key}").json()["frames"] - f0
+    assert page.locator("#view3d").get_attribute("src") == src  # loaded all along
+
+    page.evaluate(HIDE_JS, False)
+    deadline = time.monotonic() + 15
+    while console.api("GET", f"/api/view/{key}").json()["tab_hidden"]:
+        assert time.monotonic() < deadline, "the page never told the server its tab shows"
+        page.wait_for_timeout(100)
+    back_frames = _frames_in(received, console, 3.0)
+    print(f"viser messages in 3 s: visible {visible_frames}, hidden {hidden_frames} "
+          f"({sent_hidden} frames sent), shown again {back_frames}")  # fmt: skip
+    # One message a frame: about 30 in 3 s at 10 Hz; at 1 Hz at most 4 frames fit in 3 s.
+    assert sent_hidden <= 4
+    assert hidden_frames < visible_frames / 3
+    assert hidden_frames < back_frames / 3
+    assert page.locator("#view3d").get_attribute("src") == src  # never reloaded
 
 
 LAG_JS = """ms => new Promise(done => {

@@ -1,13 +1,27 @@
-// The embedded 3D view (viser's client in a same-origin iframe of /viser/).
+// The embedded 3D view (viser's client in a same-origin iframe of /viser/v/<key>/).
 // It is the heaviest thing on the page (WebGL, software-rendered on many lab PCs), so it
-// can be hidden (unloaded: nothing drawn or sent), it is unloaded while the tab is hidden
-// and loaded again when the tab shows, and it is reloaded when the console comes back
-// after a restart instead of waiting out viser's own reconnect backoff.
+// can be hidden (unloaded: nothing drawn or sent); while the tab is hidden its rate drops
+// (the server sends this page's viewer a frame a second, found by the page's own view key:
+// PUT /api/view/<key>), and it is live again the moment the tab shows, with no reload. It
+// is reloaded when the console comes back after a restart instead of waiting out viser's
+// own reconnect backoff.
 
-import { $ } from "./api.js";
+import { $, api, ApiError } from "./api.js";
 
 const HIDDEN_KEY = "microstage.view.hidden";
-const TAB_HIDDEN_UNLOAD_MS = 2000;
+const TAB_RETRY_MS = 500; // the viewer connects a moment after the iframe loads
+const TAB_RETRIES = 20;
+
+// A key of this page's own (sessionStorage: per tab, kept across reloads of the tab).
+function pageViewKey() {
+  let key = sessionStorage.getItem("microstage.view.key");
+  if (!key || !/^[A-Za-z0-9_-]{8,64}$/.test(key)) {
+    const bytes = crypto.getRandomValues(new Uint8Array(12));
+    key = btoa(String.fromCharCode(...bytes)).replace(/\+/g, "-").replace(/\//g, "_");
+    sessionStorage.setItem("microstage.view.key", key);
+  }
+  return key;
+}
 
 export class View3D {
   constructor(jog, halt) {
@@ -16,15 +30,34 @@ export class View3D {
     this.frame = $("view3d");
     this.loaded = false;
     this.userHidden = localStorage.getItem(HIDDEN_KEY) === "1";
+    this.key = pageViewKey();
     this.tabTimer = null;
+    this.tabSent = null; // the tab state the server has for this page's viewer
     this.loads = 0;
   }
 
-  url() { return `/viser/${location.search}`; } // the token, if any, travels along
+  url() { return `/viser/v/${this.key}/${location.search}`; } // the token, if any, travels along
+
+  // Tell the server whether this tab is hidden, until its viewer of this page answers
+  // (it connects a moment after the iframe loads; after a restart it is a new viewer).
+  async sendTab(tries = TAB_RETRIES) {
+    clearTimeout(this.tabTimer);
+    const hidden = document.hidden;
+    if (!this.loaded || this.tabSent === hidden) return;
+    try {
+      await api("PUT", `/api/view/${this.key}`, { hidden });
+      if (document.hidden === hidden) this.tabSent = hidden;
+      else this.sendTab();
+    } catch (err) {
+      const later = err instanceof ApiError && (err.status === 404 || err.status === 0 || err.status >= 500);
+      if (later && tries > 0) this.tabTimer = setTimeout(() => this.sendTab(tries - 1), TAB_RETRY_MS);
+    }
+  }
 
   load() {
-    if (this.userHidden || document.hidden) return;
+    if (this.userHidden) return;
     this.loads++;
+    this.tabSent = null;
     this.frame.src = this.url();
     this.loaded = true;
     this.showState();
@@ -52,13 +85,12 @@ export class View3D {
       if (this.userHidden) this.unload("hidden: nothing is drawn or sent");
       else this.load();
     });
-    document.addEventListener("visibilitychange", () => {
-      clearTimeout(this.tabTimer);
-      if (document.hidden) {
-        this.tabTimer = setTimeout(() => this.unload("unloaded while the tab was hidden"), TAB_HIDDEN_UNLOAD_MS);
-      } else if (!this.loaded) this.load();
+    document.addEventListener("visibilitychange", () => this.sendTab());
+    this.frame.addEventListener("load", () => {
+      this.wireKeys();
+      // A new viewer starts at its full rate: a tab hidden already says so once it is there.
+      if (this.loaded && document.hidden) this.sendTab();
     });
-    this.frame.addEventListener("load", () => this.wireKeys());
     if (this.userHidden) this.showState("hidden: nothing is drawn or sent");
     else this.load();
   }
