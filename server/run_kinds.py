@@ -26,7 +26,7 @@ from sim.engine import (
     visit_points,
 )
 from sim.experiments.random_points import draw_points
-from sim.experiments.step import step_on
+from sim.experiments.step import metrics_dict, step_on
 from sim.experiments.sweep import extension_steps_um, single_pzt_inputs_um
 from sim.types import Pose
 
@@ -117,12 +117,7 @@ def _step(s: StageSession, p: RunParams, on_point: OnPoint) -> dict[str, Any]:
     loops = {}
     for i, mode in enumerate(p.modes):  # each mode steps from rest, settled first
         m = step_on(s, desired, mode, p.duration_s, Pose(0.0, 0.0, 0.0)).metrics
-        loops[mode] = {
-            "settling_s": pose_dict(m.settling_s),
-            "overshoot_percent": pose_dict(m.overshoot_percent),
-            "final_error": pose_dict(m.final_error),
-            "on_target_s": m.on_target_s,
-        }
+        loops[mode] = metrics_dict(m)
         on_point(mode, i, len(p.modes), loops[mode])
     return {"desired": pose_dict(desired), "duration_s": p.duration_s, "loops": loops}
 

@@ -181,8 +181,8 @@ def _pose(p: Sequence[float]) -> dict[str, float]:
     return dict(zip(POSE_FIELDS, (float(v) for v in p), strict=True))
 
 
-def _run_dict(r: StepRun) -> dict[str, Any]:
-    m, t = r.metrics, r.trace
+def metrics_dict(m: StepMetrics) -> dict[str, Any]:
+    """A step's figures as JSON, unit-keyed per DOF: the CLI's and a ``step`` run's alike."""
     return {
         "commanded_step": _pose(m.commanded_step),
         "stepped": dict(zip(POSE_FIELDS, m.stepped, strict=True)),
@@ -193,6 +193,13 @@ def _run_dict(r: StepRun) -> dict[str, Any]:
         "measured_overshoot": _pose(m.measured_overshoot),
         "final_error": _pose(m.final_error),
         "on_target_s": m.on_target_s,
+    }
+
+
+def _run_dict(r: StepRun) -> dict[str, Any]:
+    t = r.trace
+    return {
+        **metrics_dict(r.metrics),
         "trace": {
             "t_s": t.t_s.tolist(),
             **{f: t.true_pose[:, k].tolist() for k, f in enumerate(POSE_FIELDS)},

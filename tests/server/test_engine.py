@@ -48,6 +48,13 @@ def test_step_run_reports_metrics_per_loop(client: TestClient) -> None:
     assert loop["on_target_s"] is not None
     assert abs(loop["final_error"]["x_um"]) < 0.1  # about the on-target tolerance
     assert 0 < loop["settling_s"]["x_um"] < 0.3
+    # The same figures as `experiment step --json`: the step commanded, and overshoot on
+    # the truth and on the probes.
+    assert loop["commanded_step"] == pytest.approx(desired, abs=1e-9)
+    assert loop["stepped"] == {"x_um": True, "y_um": True, "gamma_urad": True}
+    for f in FIELDS:  # the excursion in the DOF's unit is that % of the step
+        percent, excursion = loop["overshoot_percent"][f], loop["overshoot"][f]
+        assert excursion == pytest.approx(percent / 100 * abs(desired[f]), rel=1e-9, abs=1e-12)
     trace = client.get(f"/api/runs/{done['id']}/trace.h5")
     assert trace.status_code == 200
 
