@@ -37,6 +37,8 @@ class ViewOut(BaseModel):
         description=f"frames/s it gets now: at most {HIDDEN_TAB_RATE_HZ:g} while hidden"
     )
     frames: int = Field(description="frames sent to it so far")
+    exaggeration: float = Field(description="the deflection factor this viewer asked for")
+    drawn_factor: float = Field(description="the factor its last frame used (reach-limited)")
 
 
 def _scene(request: Request) -> StageScene:
@@ -52,7 +54,8 @@ def _out(key: str, views: list[View]) -> ViewOut:
     v = views[-1]  # the newest, after a reload
     return ViewOut(key=key, viewers=len(views), tab_hidden=v.tab_hidden, paused=v.paused,
                    rate_hz=v.rate_hz, effective_rate_hz=v.effective_rate_hz,
-                   frames=v.frames)  # fmt: skip
+                   frames=v.frames, exaggeration=v.exaggeration,
+                   drawn_factor=v.drawn_factor)  # fmt: skip
 
 
 @router.get("/{key}", responses={404: {"description": "no viewer of that page connected"}})

@@ -102,9 +102,17 @@ def test_3d_view_hides_and_each_viewer_keeps_its_factor(console: Console) -> Non
     other.goto(console.url + "/")
     other_frame = other.frame_locator("#view3d")
     expect(other_frame.get_by_text("Connected", exact=True)).to_be_visible(timeout=30_000)
+    page.bring_to_front()  # a background tab's viser client may not repaint its panel
     frame.get_by_role("button", name="×30", exact=True).click()
-    expect(frame.get_by_text("Drawn at ×30.", exact=False)).to_be_visible()
-    expect(other_frame.get_by_text("Drawn at ×300.", exact=False)).to_be_visible()
+    keys = [_view_key(p) for p in (page, other)]
+    deadline = time.monotonic() + 30
+    while [_view(console, k)["drawn_factor"] for k in keys] != [30.0, 300.0]:
+        assert time.monotonic() < deadline, [_view(console, k) for k in keys]
+        page.wait_for_timeout(100)
+    expect(frame.get_by_text("Drawn at ×30.", exact=False)).to_be_visible(timeout=30_000)
+    other.bring_to_front()
+    expect(other_frame.get_by_text("Drawn at ×300.", exact=False)).to_be_visible(timeout=30_000)
+    page.bring_to_front()
     other.close()
     page.get_by_role("button", name="Hide 3D view").click()
     assert page.locator("#view3d").get_attribute("src") == "about:blank"
@@ -116,6 +124,18 @@ def test_3d_view_hides_and_each_viewer_keeps_its_factor(console: Console) -> Non
     expect(frame.get_by_text("Connected", exact=True)).to_be_visible(timeout=30_000)
     # The factor is this browser's, kept across the reload.
     expect(frame.get_by_text("Drawn at ×30.", exact=False)).to_be_visible()
+
+
+def _view_key(page: Any) -> str:
+    src = page.locator("#view3d").get_attribute("src")
+    assert src is not None
+    assert src.startswith("/viser/v/")
+    return str(src.split("/")[3])
+
+
+def _view(console: Console, key: str) -> dict[str, Any]:
+    r = console.api("GET", f"/api/view/{key}")
+    return {"status": r.status_code, "drawn_factor": None} if r.status_code != 200 else r.json()
 
 
 HIDE_JS = """h => { Object.defineProperty(document, 'hidden', {value: h, configurable: true});
@@ -147,9 +167,7 @@ def test_view_rate_drops_while_the_tab_is_hidden(console: Console) -> None:
         timeout=30_000
     )
     src = page.locator("#view3d").get_attribute("src")
-    assert src is not None
-    assert src.startswith("/viser/v/")
-    key = src.split("/")[3]
+    key = _view_key(page)
     shown = console.api("GET", f"/api/view/{key}").json()
     assert (shown["tab_hidden"], shown["effective_rate_hz"]) == (False, 10.0)
     visible_frames = _frames_in(received, console, 3.0)
