@@ -23,14 +23,29 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from server.calibrations import EQ5, CalibrationStore, Version, kinematics_to_wire
 from server.events import EventBus
 from server.identity import holder_of
 from server.loop_api import Axis
 from server.loop_state import RUN_PREFIX, Command, ControlError, Gate, Halt, Move, Reset, SetMode
-from server.recorder import Recorder, select
-from server.snapshot import ClockName, LatencyRing, LoopStats, StateSnapshot
+from server.recorder import INDEX, Recorder, select
+from server.snapshot import (
+    N_ROW,
+    N_RV,
+    ROW_SATURATED,
+    RV_PROBE,
+    RV_STRAIN,
+    RV_T_S,
+    RV_TRUE,
+    RV_TRUE_L,
+    RV_VOLTAGE,
+    ClockName,
+    LatencyRing,
+    StateSnapshot,
+    tick_snapshot,
+)
 from server.stages import (
     FaultError,
     LimitError,
@@ -39,14 +54,8 @@ from server.stages import (
     SettleTimeoutError,
     Stage,
 )
-from sim.controller import (
-    Controller,
-    ControllerConfig,
-    ControllerOutput,
-    LoopMode,
-    Model,
-    UnreachableError,
-)
+from sim import control_law as law
+from sim.controller import Controller, ControllerConfig, LoopMode, Model, UnreachableError
 from sim.controller_config import UnstableConfigError
 from sim.kinematics import StageKinematics
 from sim.models import LinearModel, model_from_dict
@@ -106,16 +115,29 @@ class ControlLoop:
         )
         self._load_calibration()
         self.recorder = Recorder(self.rate_hz)
-        # Loop-thread state (touched only inside step(), under _step_lock).
-        self._out: ControllerOutput | None = None
+        # Loop-thread state (touched only inside step(), under _step_lock). One tick's
+        # numbers live in one float64 vector (layout ``_TV_*``): the stage's readings, the
+        # controller's output in two buffers (the one applied and the next), the probes'
+        # pose, the setpoint and the held targets; the recorder's row is one gather of it.
+        self._tv = np.zeros(_N_TV)
+        self._tv[_TV_NAN] = math.nan
+        self._targets_in = tuple(self._tv[at : at + 3] for at in _TV_OUT)  # views: no copies
+        self._active = False  # a controller output was applied (the old ``out is not None``)
+        self._slot = 0  # which output buffer holds the applied output
+        self._on_target = False
+        self._has_measured = False
+        self._seen: tuple[object, ...] = ()  # setpoint, mode, halted, move id last written
+        self._packed = _packed_exchange(stage)
+        self._stage_vars: dict[str, Any] = getattr(stage, "__dict__", {})
+        self._waiters = 0  # threads in wait_until: the tick notifies only when there are
         self._fault: str | None = None
         self._connected = True
         self._halted = False
-        self._measured: Pose | None = None
-        self._hold_um = Actuators(0.0, 0.0, 0.0)
+        self._set_hold(Actuators(0.0, 0.0, 0.0))
         self._reconnector: threading.Thread | None = None
         self.reconnect_backoff_s = (0.2, 5.0)  # first and longest wait between attempts
-        self._readings: Readings = _NO_READINGS
+        self._applied_move = 0
+        self._read(_NO_READINGS)  # NaN probes, pose and truth until the first readings
         if isinstance(first, NotConnectedError):
             self._on_fault(first)
         else:
@@ -123,13 +145,12 @@ class ControlLoop:
             self._take_position()
         if start_halted:  # a restarted stage process: hold what the device holds
             self._halted = self._gate.halted = True
-        self._applied_move = 0
         self._ticks = 0
         self._overruns = 0
         self._periods = 1  # periods of time the next tick covers (more after an overrun)
         self._lateness_s = 0.0
         self._percentiles = self._ring.summary()
-        self._snapshot = self._make_snapshot()
+        self._snapshot = self._make_snapshot(self._row())
 
     # --- the thread -------------------------------------------------------------
 
@@ -188,20 +209,22 @@ class ControlLoop:
             dt_s = self._periods * self._period_s
             self._periods = 1
             try:
-                self._drain()
+                if not self._queue.empty():
+                    self._drain()
                 if self._fault is None:
                     self._tick(dt_s)
             except Exception as exc:
                 self._on_fault(exc)
             self._ticks += 1
-            self._record()
+            row = self._record()
             late = self._lateness_s if self.clock == "wall" else 0.0
             self._ring.add(late, time.perf_counter() - t0)
             if self._ticks % _STATS_EVERY == 0:
                 self._percentiles = self._ring.summary()
-            snap = self._snapshot = self._make_snapshot()
-        with self._tick_cond:
-            self._tick_cond.notify_all()
+            snap = self._snapshot = self._make_snapshot(row)
+        if self._waiters:  # read after the snapshot is out: see wait_until
+            with self._tick_cond:
+                self._tick_cond.notify_all()
         return snap
 
     def advance(self, t_s: float) -> StateSnapshot:
@@ -214,28 +237,59 @@ class ControlLoop:
     def _tick(self, dt_s: float) -> None:
         if not self._connected:
             return  # the reconnector owns the link until it is back
-        r = self._readings
         if self._halted:
-            self._read(self.stage.exchange(None, dt_s))
+            self._exchange(None, dt_s)
             return
-        out = self._ctl.update(r.strain_um, self._measured, dt_s)
+        nxt = 1 - self._slot  # the applied output stays in its buffer until this one is
+        on_target = self._ctl.update_into(
+            self._tv, RV_STRAIN, _TV_MEASURED, self._has_measured, dt_s, _TV_OUT[nxt]
+        )
         if self._stop_now.is_set():  # a halt overtook this tick: command nothing
-            self._read(self.stage.exchange(None, dt_s))
+            self._exchange(None, dt_s)
             return
-        self._read(self.stage.exchange(Actuators(*out.targets_um), dt_s))
-        self._out = out
+        self._exchange(self._targets_in[nxt], dt_s)
+        self._slot, self._active, self._on_target = nxt, True, on_target
+
+    def _exchange(self, targets_um: FloatArray | None, dt_s: float) -> None:
+        """The stage's exchange into the tick vector, and the pose its probes give.
+
+        A backend's ``exchange_packed`` writes its readings straight into the vector; it
+        is used while ``exchange`` is the backend's own (a subclass or a test that
+        replaces ``exchange`` is driven through it)."""
+        packed = self._packed
+        if packed is not None and "exchange" not in self._stage_vars:
+            packed(targets_um, dt_s, self._tv)
+            self.kinematics.pose_into(self._tv, RV_PROBE, _TV_MEASURED)
+            self._has_measured = True
+            return
+        targets = None if targets_um is None else Actuators(*targets_um.tolist())
+        self._read(self.stage.exchange(targets, dt_s))
 
     def _read(self, r: Readings) -> None:
         """Keep the readings, and the pose the probes give (the one kinematics object).
 
         A device-reported error faults the loop (halted, refusing motion until a reset),
         with its code and text in the fault that health and the API report."""
-        self._readings = r
+        v = self._tv
+        v[RV_T_S] = r.t_s
+        v[RV_STRAIN : RV_STRAIN + 3] = r.strain_um
+        v[RV_VOLTAGE : RV_VOLTAGE + 3] = r.voltage_v
+        v[RV_PROBE : RV_PROBE + 3] = _NAN3 if r.probe_um is None else r.probe_um
+        v[RV_TRUE : RV_TRUE + 3] = _NAN3 if r.true_pose is None else r.true_pose
+        v[RV_TRUE_L : RV_TRUE_L + 3] = _NAN3 if r.true_l_um is None else r.true_l_um
         if r.device_error is not None:
             raise r.device_error
-        self._measured = (
-            None if r.probe_um is None else self.kinematics.pose_from_probes(r.probe_um)
-        )
+        if r.probe_um is None:
+            v[_TV_MEASURED : _TV_MEASURED + 3] = _NAN3
+            self._has_measured = False
+        else:
+            self.kinematics.pose_into(v, RV_PROBE, _TV_MEASURED)
+            self._has_measured = True
+
+    def _set_hold(self, held_um: Actuators) -> None:
+        """The targets the device holds (what the row and the snapshot show when halted)."""
+        self._hold_um = held_um
+        self._tv[_TV_HOLD : _TV_HOLD + 3] = held_um
 
     def _drain(self) -> None:
         while True:
@@ -248,10 +302,10 @@ class ControlLoop:
     def _apply(self, cmd: Command) -> None:
         if isinstance(cmd, Halt):
             self._halted = True
-            self._out = None
+            self._active = False
             if self._connected:
-                self._read(self.stage.exchange(None, 0.0))
-                self._hold_um = self.stage.held_targets()
+                self._exchange(None, 0.0)
+                self._set_hold(self.stage.held_targets())
         elif isinstance(cmd, Reset):
             self._reset()
         elif isinstance(cmd, SetMode):
@@ -266,7 +320,7 @@ class ControlLoop:
 
     def _take_position(self) -> Pose:
         """Make the device's held targets the setpoint: start-up, reconnect and reset never jump."""
-        self._hold_um = self.stage.held_targets()
+        self._set_hold(self.stage.held_targets())
         here = self.pose_at(self._hold_um)
         mode = self._ctl.mode
         self._ctl.reset()  # clears the integrators, and the mode, which the operator chose
@@ -284,14 +338,14 @@ class ControlLoop:
         self._stop_now.clear()
         self._fault = None
         self._halted = False
-        self._out = None
+        self._active = False
         self._take_position()
 
     def _on_fault(self, exc: BaseException) -> None:
         log.error("control loop fault: %r", exc, exc_info=exc)
         message = f"{type(exc).__name__}: {exc}"
         self._fault = message
-        self._out = None
+        self._active = False
         if isinstance(exc, NotConnectedError):
             self._connected = False
             self._start_reconnector()
@@ -323,7 +377,7 @@ class ControlLoop:
                 continue
             with self._step_lock:
                 self._read(readings)
-                self._hold_um = self.stage.held_targets()
+                self._set_hold(self.stage.held_targets())
                 self._connected = True
                 self._halted = True  # back, but halted: a reset re-arms the console
             with self._gate.lock:
@@ -332,30 +386,24 @@ class ControlLoop:
             self.bus.publish("reconnected", "loop", identity=self.stage.info.identity)
             return
 
-    def _record(self) -> None:
-        """This tick's row of the recorder (``server.recorder.COLUMNS`` order)."""
-        r, out, nan3 = self._readings, self._out, _NAN3
-        setpoint = self._ctl.setpoint
-        row = [
-            r.t_s,
-            *setpoint,
-            *(setpoint if out is None else out.reference),
-            *(self._measured or nan3),
-            *(nan3 if out is None else out.pose_estimate),
-            *(r.true_pose or nan3),
-            *(nan3 if out is None else out.correction),
-            *(self._hold_um if out is None else out.targets_um),
-            *r.strain_um,
-            *(r.true_l_um or nan3),
-            *r.voltage_v,
-            *(r.probe_um or nan3),
-            float(self._ctl.mode == "closed"),
-            float(out is not None and out.on_target),
-            *(nan3 if out is None else map(float, out.on_target_axes)),
-            float(self._halted),
-            float(self._applied_move),
-        ]
-        self.recorder.add(row, self._applied_move, out is not None and out.on_target)
+    def _row(self) -> FloatArray:
+        """This tick's row (``server.snapshot.N_ROW``: the recorder's columns, then the
+        saturated flags): one gather of the tick vector, by whether an output is applied."""
+        v, ctl = self._tv, self._ctl
+        seen = (ctl.setpoint, ctl.mode, self._halted, self._applied_move)
+        if seen != self._seen:  # changed by a command, a reset or a calibration
+            self._seen = seen
+            v[_TV_SETPOINT : _TV_SETPOINT + 3] = ctl.setpoint
+            v[_TV_CLOSED] = float(ctl.mode == "closed")
+            v[_TV_HALTED] = float(self._halted)
+            v[_TV_MOVE] = float(self._applied_move)
+        return v[_ROW_FROM[self._slot if self._active else 2]]
+
+    def _record(self) -> FloatArray:
+        """This tick's row into the recorder (``server.recorder.COLUMNS`` order)."""
+        row = self._row()
+        self.recorder.add(row, self._applied_move, self._active and self._on_target)
+        return row
 
     def recorder_window(
         self, since_s: float | None, until_s: float | None, columns: list[str] | None
@@ -379,40 +427,22 @@ class ControlLoop:
         """The pose the feed-forward puts at these extensions, clipped into the stroke."""
         return self.kinematics.pose_of(np.asarray(self._clip(l_um)))
 
-    def _make_stats(self) -> LoopStats:
-        lp50, lp99, lmax, dp50, dp99, k = self._percentiles
-        return LoopStats(
-            self.rate_hz, self.clock, self._ticks, self._overruns, lp50, lp99, lmax, dp50, dp99, k
-        )
-
-    def _make_snapshot(self) -> StateSnapshot:
-        r, out = self._readings, self._out
-        off = (False, False, False)
-        target = tuple(self._hold_um) if out is None else out.targets_um
-        on_target = out is not None and out.on_target
-        return StateSnapshot(
-            t_s=r.t_s,
-            tick=self._ticks,
-            mode=self._ctl.mode,
-            setpoint=self._ctl.setpoint,
-            measured=self._measured,
-            probe_um=r.probe_um,
-            true=r.true_pose,
-            target_um=(target[0], target[1], target[2]),
-            strain_um=r.strain_um,
-            voltage_v=r.voltage_v,
-            true_l_um=r.true_l_um,
-            on_target=on_target,
-            on_target_axes=off if out is None else out.on_target_axes,
-            saturated=off if out is None else out.saturated,
-            moving=out is not None and not on_target,
-            halted=self._halted,
-            fault=self._fault,
-            connected=self._connected,
-            move_id=self._applied_move,
-            owner=self._gate.owner,
-            stats=self._make_stats(),
-            kinematics_version=self.kinematics_version,
+    def _make_snapshot(self, row: FloatArray) -> StateSnapshot:
+        """The tick's snapshot: its row (a fresh array) and the scalars, decoded when read."""
+        return tick_snapshot(
+            row,
+            (
+                self._ticks,
+                self._fault,
+                self._connected,
+                self._gate.owner,
+                self.kinematics_version,
+                self._active,
+                self.rate_hz,
+                self.clock,
+                self._overruns,
+                self._percentiles,
+            ),
         )
 
     # --- the public API other threads call ------------------------------------------
@@ -657,8 +687,12 @@ class ControlLoop:
                 if predicate(self.step()):
                     return True
             return predicate(self._snapshot)
-        with self._tick_cond:
-            return self._tick_cond.wait_for(lambda: predicate(self._snapshot), timeout_s)
+        with self._tick_cond:  # counted first, so a tick after the predicate's read notifies
+            self._waiters += 1
+            try:
+                return self._tick_cond.wait_for(lambda: predicate(self._snapshot), timeout_s)
+            finally:
+                self._waiters -= 1
 
     def wait_on_target(self, move_id: int, timeout_s: float) -> StateSnapshot:
         """Wait until move ``move_id`` has been applied and is on target; raise on timeout."""
@@ -736,6 +770,69 @@ READ_ONLY_PARAMETERS = frozenset({"jacobian", "stroke_min_um", "stroke_max_um", 
 _AXIS_FIELD: dict[str, str] = {"x": "x_um", "y": "y_um", "gamma": "gamma_urad"}
 _NAN3 = (math.nan, math.nan, math.nan)
 _NO_READINGS = Readings(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None)
+# The tick vector: the readings (``server.snapshot.RV_*``), two controller outputs (each
+# ``sim.control_law.O_*`` and its all-on-target flag), the probes' pose, the setpoint, the
+# held targets, the closed/halted/move-id of the row, and a NaN and a zero to gather.
+_OUT_N = law.N_OUT + 1
+_TV_OUT = (N_RV, N_RV + _OUT_N)
+_TV_MEASURED = N_RV + 2 * _OUT_N
+_TV_SETPOINT, _TV_HOLD = _TV_MEASURED + 3, _TV_MEASURED + 6
+_TV_CLOSED, _TV_HALTED, _TV_MOVE = _TV_HOLD + 3, _TV_HOLD + 4, _TV_HOLD + 5
+_TV_NAN, _TV_ZERO = _TV_HOLD + 6, _TV_HOLD + 7
+_N_TV = _TV_ZERO + 1
+
+
+def _row_from(out_at: int | None) -> NDArray[np.intp]:
+    """Where each entry of a row comes from in the tick vector, with the output at out_at
+    applied (None: none applied, so the reference is the setpoint, the targets the held
+    ones, the estimate, correction and per-axis flags NaN, as the recorder has always had)."""
+    idx = np.full(N_ROW, _TV_NAN, dtype=np.intp)
+
+    def put(column: str, at: int, n: int = 3) -> None:
+        idx[INDEX[column] : INDEX[column] + n] = np.arange(at, at + n)
+
+    idx[INDEX["t_s"]] = RV_T_S
+    put("setpoint_x_um", _TV_SETPOINT)
+    put("measured_x_um", _TV_MEASURED)
+    put("true_x_um", RV_TRUE)
+    put("strain_l1_um", RV_STRAIN)
+    put("true_l1_um", RV_TRUE_L)
+    put("voltage_l1_v", RV_VOLTAGE)
+    put("probe1_um", RV_PROBE)
+    put("closed_loop_bool", _TV_CLOSED, 1)
+    put("halted_bool", _TV_HALTED, 1)
+    put("move_id_int", _TV_MOVE, 1)
+    if out_at is None:
+        put("reference_x_um", _TV_SETPOINT)
+        put("target_l1_um", _TV_HOLD)
+        idx[INDEX["on_target_bool"]] = _TV_ZERO
+        idx[ROW_SATURATED : ROW_SATURATED + 3] = _TV_ZERO
+        return idx
+    put("reference_x_um", out_at + law.O_REF)
+    put("estimate_x_um", out_at + law.O_POSE)
+    put("correction_x_um", out_at + law.O_CORR)
+    put("target_l1_um", out_at + law.O_TARGETS)
+    put("on_target_bool", out_at + law.N_OUT, 1)
+    put("on_target_x_bool", out_at + law.O_ONT)
+    idx[ROW_SATURATED : ROW_SATURATED + 3] = np.arange(out_at + law.O_SAT, out_at + law.O_SAT + 3)
+    return idx
+
+
+_ROW_FROM = (_row_from(_TV_OUT[0]), _row_from(_TV_OUT[1]), _row_from(None))
+
+
+def _packed_exchange(stage: Stage) -> Callable[[FloatArray | None, float, FloatArray], None] | None:
+    """The backend's ``exchange_packed`` (its exchange into a readings vector), when the
+    class that defines it defines ``exchange`` too: a subclass that overrides ``exchange``
+    alone (a fault injected for a test) is driven through its ``exchange``."""
+    mro = type(stage).__mro__
+    owner = next((k for k in mro if "exchange_packed" in vars(k)), None)
+    if owner is None or owner is not next((k for k in mro if "exchange" in vars(k)), None):
+        return None
+    method: Callable[[FloatArray | None, float, FloatArray], None] = stage.exchange_packed  # type: ignore[attr-defined]
+    return method
+
+
 _RT_PRIORITY = 10  # low among real-time priorities: above every ordinary process
 
 

@@ -62,16 +62,18 @@ class Recorder:
             raise ValueError("require rate_hz > 0 and seconds > 0")
         self.rate_hz = rate_hz
         self.size = round(rate_hz * seconds)
-        self._ring: FloatArray = np.full((self.size, len(COLUMNS)), np.nan)
+        self._width = len(COLUMNS)
+        self._ring: FloatArray = np.full((self.size, self._width), np.nan)
         self._n = 0  # rows written so far
         self._lock = threading.Lock()
         self._moves: dict[int, _Move] = {}
         self._open_move = 0
 
-    def add(self, row: list[float], move_id: int, on_target: bool) -> None:
-        """One tick's row (``COLUMNS`` order), from the loop thread."""
+    def add(self, row: list[float] | FloatArray, move_id: int, on_target: bool) -> None:
+        """One tick's row (``COLUMNS`` order; a longer array is cut to the columns), from
+        the loop thread."""
         with self._lock:
-            self._ring[self._n % self.size] = row
+            self._ring[self._n % self.size] = row[: self._width]
             tick = self._n
             self._n += 1
         if move_id != self._open_move:

@@ -1,17 +1,21 @@
 """The loop's published state: a frozen snapshot replaced atomically every tick.
 
 Handlers, the websocket fan-out and the 3D view only ever read these; they are never
-mutated, so a reader holding one sees a consistent tick.
+mutated, so a reader holding one sees a consistent tick. The loop publishes a
+``TickSnapshot``: its own copy of the tick's numbers, decoded into the fields on the
+first read (a tick is 1 kHz, the stream reads 100 Hz). Here too is the layout of one
+tick's readings as a vector (``RV_*``), the form the loop's per-tick path keeps them in.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Literal
+from dataclasses import dataclass, fields
+from typing import Any, Literal
 
 import numpy as np
 
-from sim.types import Pose
+from server.recorder import COLUMNS, INDEX
+from sim.types import FloatArray, Pose
 
 Triple = tuple[float, float, float]
 Flags = tuple[bool, bool, bool]
@@ -87,3 +91,117 @@ class LatencyRing:
         lp50, lp99 = np.percentile(late, (50, 99))
         dp50, dp99 = np.percentile(dur, (50, 99))
         return float(lp50), float(lp99), float(late.max()), float(dp50), float(dp99), k
+
+
+# --- one tick's readings as a float64 vector: a Stage's Readings, NaN where absent ---
+# true pose (x µm, y µm, γ µrad), true extensions (µm), 6:9 spare (a simulator's own
+# pose reading lands there), gauges (µm), voltages (V), servo on (1.0), probe gaps (µm), t_s
+RV_TRUE, RV_TRUE_L, RV_STRAIN, RV_VOLTAGE, RV_SERVO, RV_PROBE = 0, 3, 9, 12, 15, 18
+RV_T_S, N_RV = 21, 22
+
+# A published row: the recorder's columns (``server.recorder.COLUMNS``), then the three
+# saturated flags, which the recorder does not keep.
+ROW_SATURATED = len(COLUMNS)
+N_ROW = ROW_SATURATED + 3
+_FIELDS = tuple(f.name for f in fields(StateSnapshot))
+
+
+class TickSnapshot(StateSnapshot):
+    """A ``StateSnapshot`` whose fields are decoded from its tick's row on the first read.
+
+    ``raw`` is (row, scalars): a float64 row of ``N_ROW`` (its own copy) and the loop's
+    tick, fault, connected, owner, kinematics version, whether the controller's output
+    was applied (``moving``), rate, clock, overruns and latency percentiles. Decoding sets
+    every field once to the same values, so readers in several threads agree; it is
+    immutable and compares equal to the ``StateSnapshot`` with the same fields.
+    """
+
+    __slots__ = ("_raw",)
+
+    def __getattr__(self, name: str) -> Any:
+        try:
+            raw = object.__getattribute__(self, "_raw")
+        except AttributeError:  # a copy made by its fields (dataclasses.replace): all set
+            raise AttributeError(name) from None
+        if name not in _FIELDS:
+            raise AttributeError(name)
+        for key, value in _decode(*raw).items():
+            object.__setattr__(self, key, value)
+        return object.__getattribute__(self, name)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, StateSnapshot):
+            return NotImplemented
+        return all(getattr(self, f) == getattr(other, f) for f in _FIELDS)
+
+    __hash__ = StateSnapshot.__hash__
+
+    def __repr__(self) -> str:
+        return repr(StateSnapshot(**{f: getattr(self, f) for f in _FIELDS}))
+
+
+_new_snapshot = object.__new__
+_set_raw = TickSnapshot._raw.__set__  # type: ignore[attr-defined]
+
+
+def tick_snapshot(row: FloatArray, scalars: tuple[Any, ...]) -> TickSnapshot:
+    """The loop's snapshot of a tick: ``row`` must be the snapshot's own (never written again)."""
+    snap: TickSnapshot = _new_snapshot(TickSnapshot)
+    _set_raw(snap, (row, scalars))
+    return snap
+
+
+_T = INDEX["t_s"]
+_SP, _MEAS, _TRUE = INDEX["setpoint_x_um"], INDEX["measured_x_um"], INDEX["true_x_um"]
+_TARGET, _STRAIN = INDEX["target_l1_um"], INDEX["strain_l1_um"]
+_TRUE_L, _VOLT, _PROBE = INDEX["true_l1_um"], INDEX["voltage_l1_v"], INDEX["probe1_um"]
+_CLOSED, _ONT, _ONT_X = (
+    INDEX["closed_loop_bool"],
+    INDEX["on_target_bool"],
+    INDEX["on_target_x_bool"],
+)
+_HALTED, _MOVE = INDEX["halted_bool"], INDEX["move_id_int"]
+
+
+def _decode(row: FloatArray, scalars: tuple[Any, ...]) -> dict[str, Any]:
+    """The fields of a ``TickSnapshot`` (NaN in the row is an absent sensor: None)."""
+    tick, fault, connected, owner, kinematics_version, active, rate_hz, clock, overruns, pct = (
+        scalars
+    )
+    p = row.tolist()
+
+    def triple(i: int) -> Triple:
+        return (p[i], p[i + 1], p[i + 2])
+
+    def maybe(i: int) -> Triple | None:
+        return None if p[i] != p[i] else (p[i], p[i + 1], p[i + 2])
+
+    def flags(i: int) -> Flags:
+        return (p[i] > 0.5, p[i + 1] > 0.5, p[i + 2] > 0.5)
+
+    measured, true = maybe(_MEAS), maybe(_TRUE)
+    on_target = p[_ONT] > 0.5
+    return {
+        "t_s": p[_T],
+        "tick": tick,
+        "mode": "closed" if p[_CLOSED] > 0.5 else "open",
+        "setpoint": Pose(*triple(_SP)),
+        "measured": None if measured is None else Pose(*measured),
+        "probe_um": maybe(_PROBE),
+        "true": None if true is None else Pose(*true),
+        "target_um": triple(_TARGET),
+        "strain_um": triple(_STRAIN),
+        "voltage_v": triple(_VOLT),
+        "true_l_um": maybe(_TRUE_L),
+        "on_target": on_target,
+        "on_target_axes": flags(_ONT_X),
+        "saturated": flags(ROW_SATURATED),
+        "moving": active and not on_target,
+        "halted": p[_HALTED] > 0.5,
+        "fault": fault,
+        "connected": connected,
+        "move_id": int(p[_MOVE]),
+        "owner": owner,
+        "stats": LoopStats(rate_hz, clock, tick, overruns, *pct),
+        "kinematics_version": kinematics_version,
+    }

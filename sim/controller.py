@@ -10,7 +10,7 @@ hardware does not load them.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -21,7 +21,7 @@ from sim.controller_config import ControllerConfig
 from sim.linear import LinearKinematics
 from sim.models import LinearModel, QuadraticModel
 from sim.models import check as model_check
-from sim.types import Pose
+from sim.types import FloatArray, Pose
 from sim.workspace import Reachability
 
 Model = LinearModel | QuadraticModel
@@ -34,6 +34,18 @@ __all__ = [
     "LoopMode",
     "UnreachableError",
 ]
+
+# ``sim.plant.kernel.law_tick``: the law on views of one vector (``Controller.update_into``),
+# registered there at import; None in a process that never loads the simulator.
+CompiledTick = Callable[..., float]
+_compiled_tick: CompiledTick | None = None
+
+
+def use_compiled_tick(tick: CompiledTick | None) -> None:
+    """Register (or, with None, withdraw) the compiled ``Controller.update_into``."""
+    global _compiled_tick
+    _compiled_tick = tick
+
 
 LoopMode = Literal["open", "closed"]
 LOOP_MODES: tuple[LoopMode, ...] = ("open", "closed")
@@ -266,6 +278,36 @@ class Controller:
             Pose(out[6], out[7], out[8]),
             Pose(out[15], out[16], out[17]),
         )
+
+    def update_into(
+        self,
+        v: FloatArray,
+        strain_at: int,
+        sensor_at: int,
+        has_sensor: bool,
+        dt_s: float,
+        out_at: int,
+    ) -> bool:
+        """``update`` on one vector, for the server's per-tick path (no objects built): the
+        gauges (µm) at v[strain_at:+3], the probes' pose at v[sensor_at:+3] (read when
+        has_sensor); writes the output vector (``sim.control_law.O_*``) at v[out_at:] and
+        after it 1.0 when all three axes are on target (else 0.0), and returns that flag."""
+        fast = _compiled_tick
+        if fast is not None:
+            st = self.state
+            if not isinstance(st, np.ndarray):  # once after a reset or load_state
+                st = self.state = np.array(st, dtype=np.float64)
+            return bool(
+                fast(st, self._law_array, v, strain_at, sensor_at, has_sensor, dt_s, out_at)
+            )
+        out = self._out
+        strain = v[strain_at : strain_at + 3].tolist()
+        pose = v[sensor_at : sensor_at + 3].tolist() if has_sensor else _ZERO
+        law.control_law_step(self.state, self.law_config, strain, pose, has_sensor, dt_s, out)
+        on_target = out[9] > 0.5 and out[10] > 0.5 and out[11] > 0.5
+        v[out_at : out_at + law.N_OUT] = out
+        v[out_at + law.N_OUT] = 1.0 if on_target else 0.0
+        return on_target
 
 
 _ZERO = (0.0, 0.0, 0.0)

@@ -80,3 +80,8 @@ class StageKinematics(LinearKinematics):
     def pose_from_probes(self, probe_um: Triple) -> Pose:
         """The end-effector pose the three raw gaps (µm) put it at."""
         return self.probes.pose_from_probes(probe_um)
+
+    def pose_into(self, v: FloatArray, gaps_at: int, pose_at: int) -> None:
+        """``pose_from_probes`` on one vector: the gaps at v[gaps_at:+3], the pose written
+        to v[pose_at:+3] (``ProbeGeometry.pose_into``: the server's per-tick path)."""
+        self.probes.pose_into(v, gaps_at, pose_at)

@@ -13,6 +13,7 @@ know about.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -21,6 +22,19 @@ import numpy as np
 from sim.types import FloatArray, Pose
 
 Triple = tuple[float, float, float]
+# ``sim.plant.kernel.probe_pose`` (v, gaps_at, pose_at on the packed geometry; 1 when a
+# gap is not finite), registered there at import (``use_compiled``); None until then and
+# in a process that never loads the simulator (a hardware stage process).
+CompiledPose = Callable[[FloatArray, FloatArray, int, int], int]
+compiled_pose: CompiledPose | None = None
+
+
+def use_compiled(pose: CompiledPose | None) -> None:
+    """Register (or, with None, withdraw) the compiled ``ProbeGeometry.pose_into``."""
+    global compiled_pose
+    compiled_pose = pose
+
+
 _URAD = 1e-6
 _UM_PER_MM = 1e3
 _NEWTON_STEPS = 6  # at most; each quasi-Newton step gains a factor ~γ (1e-3)
@@ -82,6 +96,15 @@ class ProbeGeometry:
             rays.append((p[0], p[1], nx, ny, p[0] - g0 * nx, p[1] - g0 * ny))
         return tuple(rays)
 
+    @cached_property
+    def packed(self) -> FloatArray:
+        """The geometry as one float64 vector (``sim.plant.kernel.PG_*``): per probe p, n, q
+        (``_rays``), the rest inverse (row-major), the stand-offs. Read-only."""
+        v = np.array([*(x for ray in self._rays for x in ray), *self._inverse_map,
+                      *self.gaps_um], dtype=np.float64)  # fmt: skip
+        v.setflags(write=False)
+        return v
+
     def _solve_linear(self, r0: float, r1: float, r2: float) -> Triple:
         """A⁻¹ r: the pose change that changes the gaps by r at rest."""
         a = self._inverse_map
@@ -124,6 +147,16 @@ class ProbeGeometry:
                 break
         return Pose(x, y, gam)
 
+    def pose_into(self, v: FloatArray, gaps_at: int, pose_at: int) -> None:
+        """``pose_from_probes`` of the gaps v[gaps_at:+3] into v[pose_at:+3] (x µm, y µm,
+        γ µrad), compiled once the simulator is loaded: the server's per-tick path.
+        ValueError, and v unchanged, for a gap that is not finite."""
+        fast = compiled_pose
+        if fast is None:
+            v[pose_at : pose_at + 3] = self.pose_from_probes(v[gaps_at : gaps_at + 3].tolist())
+        elif fast(self.packed, v, gaps_at, pose_at):
+            raise ValueError("require three finite probe readings (µm)")
+
 
 @dataclass(frozen=True)
 class ProbeErrors:
@@ -147,13 +180,25 @@ class ProbeErrors:
         if min(*self.noise_um, self.common_noise_um) < 0:
             raise ValueError("require probe noise >= 0")
 
+    @cached_property
+    def packed(self) -> FloatArray:
+        """The errors as one float64 vector (``sim.plant.kernel.PE_*`` less ``PG_N``): noise,
+        common noise, scale, offset. Read-only."""
+        v = np.array([*self.noise_um, self.common_noise_um, *self.scale_error, *self.offset_um],
+                     dtype=np.float64)  # fmt: skip
+        v.setflags(write=False)
+        return v
+
     def read(self, geometry: ProbeGeometry, pose: Pose, rng: np.random.Generator) -> Triple:
         """Raw gaps (µm) a real probe set reports at the true ``pose``."""
-        e = geometry.probes_from_pose(pose)
-        g0 = geometry.gaps_um
         # One draw of four: the shared noise first, then each probe's (the order of
         # rng.standard_normal() then rng.standard_normal(3)).
-        z = rng.standard_normal(4).tolist()
+        return self.read_z(geometry, pose, rng.standard_normal(4).tolist())
+
+    def read_z(self, geometry: ProbeGeometry, pose: Pose, z: list[float]) -> Triple:
+        """``read`` with its four unit normal draws given (shared, then one per probe)."""
+        e = geometry.probes_from_pose(pose)
+        g0 = geometry.gaps_um
         common = self.common_noise_um * z[0]
         n, k, off = self.noise_um, self.scale_error, self.offset_um
         return (

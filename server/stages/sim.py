@@ -20,33 +20,44 @@ import math
 import os
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from server.snapshot import (
+    N_RV,
+    RV_PROBE,
+    RV_SERVO,
+    RV_STRAIN,
+    RV_T_S,
+    RV_TRUE,
+    RV_TRUE_L,
+    RV_VOLTAGE,
+)
 from server.stages import NotConnectedError, Readings, StageInfo
 from sim.plant import PlantParams, PlantReadings, SimulatedStage, kernel
+from sim.plant.kernel import N_PROBE_Z
 from sim.probes import ProbeErrors, ProbeGeometry
-from sim.types import Actuators, Pose
+from sim.types import Actuators, FloatArray, Pose
 
 if TYPE_CHECKING:
     from server.settings import Settings
 
 log = logging.getLogger(__name__)
 
-# advance_vector's layout, unpacked by position in exchange()
-if (kernel.R_TRUE, kernel.R_TIP, kernel.R_GAUGE, kernel.R_VOLTS, kernel.R_SERVO) != (
-    0,
-    3,
-    9,
-    12,
-    15,
-) or kernel.N_READ != 18:
+# The kernel's readings vector is the loop's (``server.snapshot.RV_*``): exchange_packed
+# hands it the loop's vector as it is, and exchange() unpacks it by these positions.
+_KERNEL = (kernel.R_TRUE, kernel.R_TIP, kernel.R_GAUGE, kernel.R_VOLTS, kernel.R_SERVO)
+if (*_KERNEL, kernel.R_PROBE) != (RV_TRUE, RV_TRUE_L, RV_STRAIN, RV_VOLTAGE, RV_SERVO, RV_PROBE):
     raise ImportError("sim.plant.kernel's readings layout changed: update SimStage.exchange")
+if RV_T_S < kernel.R_PROBE + 3 or N_RV <= RV_T_S:
+    raise ImportError("server.snapshot's readings layout overlaps the kernel's")
 
 _MEMORY_EVERY_S = 0.05  # the device memory is rewritten at most this often
 _SETTLE_S = 0.2  # a restored device settles this long at its targets before reporting
+_Z_BATCH = 4096  # the probes' normal deviates are drawn this many at a time (1024 readings)
 
 
 def create(settings: Settings) -> SimStage:
@@ -79,6 +90,13 @@ class SimStage:
         self.probes = probes if probes is not None else ProbeGeometry()
         self.probe_errors = probe_errors if probe_errors is not None else ProbeErrors()
         self._rng = np.random.default_rng(np.random.SeedSequence([seed, 3]))
+        # Drawn in batches: numpy's stream of n draws is that of n single draws, so the
+        # probes read the same noise as one standard_normal(4) a reading.
+        self._z = np.empty(0)
+        self._zi = 0
+        self._vector = np.zeros(N_RV)  # exchange()'s scratch readings vector
+        self._packed_for: tuple[ProbeGeometry | None, ProbeErrors | None] = (None, None)
+        self._probe_pack = np.empty(0)
         self.info = StageInfo(
             kind="sim",
             stroke=self.plant.stroke,
@@ -111,32 +129,43 @@ class SimStage:
         self._connected = False
 
     def exchange(self, targets_um: Actuators | None, dt_s: float) -> Readings:
+        v = self._vector
+        self.exchange_packed(targets_um, dt_s, v)
+        p = v.tolist()  # one conversion, then positions (``server.snapshot.RV_*``)
+        return Readings(
+            t_s=p[RV_T_S],
+            strain_um=(p[9], p[10], p[11]),
+            voltage_v=(p[12], p[13], p[14]),
+            probe_um=(p[18], p[19], p[20]),
+            servo_on=(p[15] > 0.5, p[16] > 0.5, p[17] > 0.5),
+            true_pose=Pose(p[0], p[1], p[2]),
+            true_l_um=(p[3], p[4], p[5]),
+        )
+
+    def exchange_packed(
+        self, targets_um: Sequence[float] | FloatArray | None, dt_s: float, out: FloatArray
+    ) -> None:
+        """``exchange`` with the readings written into ``out`` (float64, the layout
+        ``server.snapshot.RV_*``) instead of a Readings: the control loop's per-tick path.
+        The same device, noise and memory; the plant and the probes in one compiled call."""
         if not self._connected:
             raise NotConnectedError("the simulated stage is closed")
+        targets: Sequence[float] | FloatArray
         if self._stop_pending:  # stop where it is: the gauges' reading becomes the target
             self._stop_pending = False
             lo, hi = self.info.stroke.min_um, self.info.stroke.max_um
             targets = tuple(min(max(float(v), lo), hi) for v in self.plant.gauge)
-        elif self._stopped.is_set() or targets_um is None:
-            targets = tuple(float(v) for v in self.plant.targets)
+        elif targets_um is None or self._stopped.is_set():
+            targets = self.plant.targets
         else:
-            targets = tuple(targets_um)
-        # The plant's readings vector, not PlantReadings: one record per tick, not two.
-        x, y, g, l0, l1, l2, _, _, _, s0, s1, s2, v0, v1, v2, o0, o1, o2 = (
-            self.plant.advance_vector(targets, dt_s).tolist()
-        )
-        true_pose = Pose(x, y, g)
-        readings = Readings(
-            t_s=self.plant.t_s,
-            strain_um=(s0, s1, s2),
-            voltage_v=(v0, v1, v2),
-            probe_um=self.probe_errors.read(self.probes, true_pose, self._rng),
-            servo_on=(o0 > 0.5, o1 > 0.5, o2 > 0.5),
-            true_pose=true_pose,
-            true_l_um=(l0, l1, l2),
-        )
+            targets = targets_um
+        zi = self._zi
+        if zi + N_PROBE_Z > self._z.shape[0]:
+            self._z, zi = self._rng.standard_normal(_Z_BATCH), 0
+        self.plant.advance_probed(targets, dt_s, out, self._probe_vector(), self._z, zi)
+        self._zi = zi + N_PROBE_Z
+        out[RV_T_S] = self.plant.t_s
         self._remember()
-        return readings
 
     def held_targets(self) -> Actuators:
         t = self.plant.targets
@@ -153,8 +182,24 @@ class SimStage:
 
     # --- helpers ----------------------------------------------------------------------
 
+    def _probe_vector(self) -> FloatArray:
+        """The probe set for the kernel (geometry, then errors), rebuilt if either is replaced."""
+        if self.probes is not self._packed_for[0] or self.probe_errors is not self._packed_for[1]:
+            self._packed_for = (self.probes, self.probe_errors)
+            self._probe_pack = np.concatenate([self.probes.packed, self.probe_errors.packed])
+        return self._probe_pack
+
+    def _draw_z(self) -> list[float]:
+        """The next four unit normals of the probes' stream (one reading's)."""
+        zi = self._zi
+        if zi + N_PROBE_Z > self._z.shape[0]:
+            self._z, zi = self._rng.standard_normal(_Z_BATCH), 0
+        self._zi = zi + N_PROBE_Z
+        z: list[float] = self._z[zi : zi + N_PROBE_Z].tolist()
+        return z
+
     def _readings(self, r: PlantReadings) -> Readings:
-        probe = self.probe_errors.read(self.probes, r.true_pose, self._rng)
+        probe = self.probe_errors.read_z(self.probes, r.true_pose, self._draw_z())
         return Readings(
             t_s=r.t_s,
             strain_um=r.strain_um,

@@ -40,7 +40,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from sim import control_law
+from sim import control_law, controller, probes
 from sim.types import FloatArray
 
 _log = logging.getLogger(__name__)
@@ -423,6 +423,145 @@ def _servo_run_scalar(
     play[...] = s[PLAY:].reshape(play.shape)
 
 
+# ======================================================================================
+# --- the server's per-tick path (``server.loop``): probes and the law on one vector ---
+# ``ControlLoop.step`` keeps one tick's numbers in one float64 vector; these write into it
+# at offsets, so a tick builds no Python objects. The probe model's reference is
+# ``sim.probes`` (scalar Python): the same arithmetic in the same order, compiled without
+# fastmath (``_EXACT``), so a compiled reading equals it to the last bit.
+# A probe set crosses as one vector (``ProbeGeometry.packed``, then ``ProbeErrors.packed``
+# for a simulated one): per probe its target point p, direction n and face q (µm, 6
+# values), the rest Jacobian's inverse (9, row-major), the stand-offs (3); then the
+# errors: noise (3), common noise (1), scale (3), offset (3), all µm or relative.
+PG_RAYS, PG_INV, PG_GAPS, PG_N = 0, 18, 27, 30
+PE_NOISE, PE_COMMON, PE_SCALE, PE_OFFSET, PE_N = 30, 33, 34, 37, 40
+N_PROBE_Z = 4  # unit normal deviates per probe reading: the shared one, then one per probe
+R_PROBE = N_READ  # ``sim_exchange`` writes the three raw gaps after the readings
+_PROBE_URAD = 1e-6
+_PROBE_NEWTON_STEPS = 6  # as ``sim.probes``: at most; each step gains ~γ (1e-3)
+_PROBE_CONVERGED_UM = 1e-9
+_O_ONT, _N_OUT = control_law.O_ONT, control_law.N_OUT
+
+
+def _probe_gap(pg: FloatArray, i: int, c: float, s: float, x: float, y: float) -> float:
+    """Probe i's exact gap (µm): its ray against the target plane rotated by (c, s) = (cos γ,
+    sin γ) and shifted by (x, y) µm (``ProbeGeometry._gaps``)."""
+    k = PG_RAYS + 6 * i
+    px, py, nx, ny, qx, qy = pg[k], pg[k + 1], pg[k + 2], pg[k + 3], pg[k + 4], pg[k + 5]
+    n2x, n2y = c * nx - s * ny, s * nx + c * ny  # target normal, rotated
+    p2x, p2y = c * px - s * py + x - qx, s * px + c * py + y - qy
+    gap: float = (n2x * p2x + n2y * p2y) / (n2x * nx + n2y * ny)
+    return gap
+
+
+def _probe_gaps(pg: FloatArray, v: FloatArray, pose_at: int, out_at: int) -> None:
+    """Exact gaps (µm) at the pose v[pose_at:+3] (x µm, y µm, γ µrad) into v[out_at:+3]."""
+    g = v[pose_at + 2] * _PROBE_URAD
+    c, s = math.cos(g), math.sin(g)
+    x, y = v[pose_at], v[pose_at + 1]
+    for i in range(3):
+        v[out_at + i] = _probe_gap(pg, i, c, s, x, y)
+
+
+def _probe_read(pc: FloatArray, z: FloatArray, zi: int, v: FloatArray, pose_at: int,
+                out_at: int) -> None:  # fmt: skip
+    """Raw gaps (µm) a real probe set reports at the true pose v[pose_at:+3], with noise,
+    scale and offset errors (``ProbeErrors.read``); z[zi:zi+4] are its unit normal draws."""
+    _probe_gaps(pc, v, pose_at, out_at)
+    common = pc[PE_COMMON] * z[zi]
+    for i in range(3):
+        g0, e = pc[PG_GAPS + i], v[out_at + i]
+        read = g0 + (1.0 + pc[PE_SCALE + i]) * (e - g0) + pc[PE_OFFSET + i]
+        if i == 0:
+            v[out_at] = read + pc[PE_NOISE] * z[zi + 1]
+        else:
+            v[out_at + i] = read + (pc[PE_NOISE + i] * z[zi + 1 + i] + common)
+
+
+def _probe_solve(pg: FloatArray, r0: float, r1: float, r2: float) -> tuple[float, float, float]:
+    """A⁻¹ r: the pose change that changes the gaps by r at rest."""
+    a = PG_INV
+    return (
+        pg[a] * r0 + pg[a + 1] * r1 + pg[a + 2] * r2,
+        pg[a + 3] * r0 + pg[a + 4] * r1 + pg[a + 5] * r2,
+        pg[a + 6] * r0 + pg[a + 7] * r1 + pg[a + 8] * r2,
+    )
+
+
+def _probe_pose(pg: FloatArray, v: FloatArray, gaps_at: int, pose_at: int) -> int:
+    """The pose whose exact gaps are v[gaps_at:+3] into v[pose_at:+3]: quasi-Newton from
+    the linear solution (``ProbeGeometry.pose_from_probes``). Returns 1, writing nothing,
+    when a gap is not finite; else 0."""
+    d0, d1, d2 = v[gaps_at], v[gaps_at + 1], v[gaps_at + 2]
+    if not (math.isfinite(d0) and math.isfinite(d1) and math.isfinite(d2)):
+        return 1
+    x, y, gam = _probe_solve(pg, d0 - pg[PG_GAPS], d1 - pg[PG_GAPS + 1], d2 - pg[PG_GAPS + 2])
+    for _ in range(_PROBE_NEWTON_STEPS):
+        g = gam * _PROBE_URAD
+        c, s = math.cos(g), math.sin(g)
+        e0, e1 = _probe_gap(pg, 0, c, s, x, y), _probe_gap(pg, 1, c, s, x, y)
+        e2 = _probe_gap(pg, 2, c, s, x, y)
+        dx, dy, dg = _probe_solve(pg, e0 - d0, e1 - d1, e2 - d2)
+        x, y, gam = x - dx, y - dy, gam - dg
+        if (
+            abs(dx) < _PROBE_CONVERGED_UM
+            and abs(dy) < _PROBE_CONVERGED_UM
+            and abs(dg) < _PROBE_CONVERGED_UM
+        ):
+            break
+    v[pose_at], v[pose_at + 1], v[pose_at + 2] = x, y, gam
+    return 0
+
+
+def _sim_exchange(
+    n_steps: int,
+    s: FloatArray,
+    c: FloatArray,
+    rng: NDArray[np.uint64],
+    out: FloatArray,
+    t0: float,
+    t1: float,
+    t2: float,
+    pc: FloatArray,
+    z: FloatArray,
+    zi: int,
+) -> None:
+    """``_advance_packed``, then the probe set ``pc`` reads the new true pose: its raw gaps
+    into out[R_PROBE:R_PROBE+3] (the simulated stage's exchange in one call)."""
+    _advance_packed(n_steps, s, c, rng, out, t0, t1, t2)
+    _probe_read(pc, z, zi, out, R_TRUE, R_PROBE)
+
+
+def _make_law_tick(law_digest: str) -> Callable[..., float]:
+    def _law_tick(
+        st: FloatArray,
+        cfg: FloatArray,
+        v: FloatArray,
+        strain_at: int,
+        sensor_at: int,
+        has_sensor: bool,
+        dt: float,
+        out_at: int,
+    ) -> float:
+        """``control_law_step`` on views of v: the gauges at strain_at, the probes' pose at
+        sensor_at, the output (``O_*``) at out_at and after it the on-target flag of all
+        three axes (1.0 / 0.0), which it returns."""
+        if len(law_digest) == 0:  # never: the digest is here for numba's cache key
+            return 0.0
+        o = v[out_at : out_at + _N_OUT]
+        strain, sensor = v[strain_at : strain_at + 3], v[sensor_at : sensor_at + 3]
+        _law_step(st, cfg, strain, sensor, has_sensor, dt, o)
+        ont = 1.0 if o[_O_ONT] > 0.5 and o[_O_ONT + 1] > 0.5 and o[_O_ONT + 2] > 0.5 else 0.0
+        v[out_at + _N_OUT] = ont
+        return ont
+
+    return _law_tick
+
+
+_law_tick = _make_law_tick(_LAW_DIGEST)
+# ======================================================================================
+
+
 _V, _R = "float64[::1]", "uint64[::1]"
 # The entry points called from Python and their types, for the ahead-of-time compiler.
 SIGNATURES = {
@@ -436,6 +575,14 @@ SIGNATURES = {
         " float64, float64, float64, float64)"
     ),
     "_law_step": f"void({_V}, {_V}, {_V}, {_V}, boolean, float64, {_V})",
+    # the server's per-tick path
+    "_probe_gaps": f"void({_V}, {_V}, int64, int64)",
+    "_probe_read": f"void({_V}, {_V}, int64, {_V}, int64, int64)",
+    "_probe_pose": f"int64({_V}, {_V}, int64, int64)",
+    "_sim_exchange": (
+        f"void(int64, {_V}, {_V}, {_R}, {_V}, float64, float64, float64, {_V}, {_V}, int64)"
+    ),
+    "_law_tick": f"float64({_V}, {_V}, {_V}, int64, int64, boolean, float64, int64)",
 }
 
 
@@ -495,6 +642,13 @@ _SCALAR = (
     "_law_step",
     "_loop_run_scalar",
     "_law_update",
+    "_probe_gap",
+    "_probe_gaps",
+    "_probe_read",
+    "_probe_solve",
+    "_probe_pose",
+    "_sim_exchange",
+    "_law_tick",
 )
 # Called from Python, or the plant's part of the fused loop (which keeps its fastmath
 # there as a call of its own): compiled as functions of their own and inlined nowhere.
@@ -506,8 +660,16 @@ _ENTRY_POINTS = (
     "_advance_packed",
     "_loop_run_scalar",
     "_law_update",
+    "_probe_gaps",
+    "_probe_read",
+    "_probe_pose",
+    "_sim_exchange",
+    "_law_tick",
 )
-_EXACT = ("_law_step", "_loop_run_scalar", "_law_update")
+_EXACT: tuple[str, ...] = ("_law_step", "_loop_run_scalar", "_law_update")
+# The per-tick path: exact, so that it equals its references (``sim.probes``, the law).
+_EXACT += ("_probe_gap", "_probe_gaps", "_probe_read", "_probe_solve", "_probe_pose")
+_EXACT += ("_sim_exchange", "_law_tick")
 BACKEND = _compile()
 COMPILED = BACKEND != ""
 servo_steps: Callable[..., None] = globals()["_servo_steps"]
@@ -521,3 +683,13 @@ law_step: Callable[..., None] = globals()["_law_step"]
 law_update: Callable[..., None] = globals()["_law_update"]
 if COMPILED:  # Controller.update runs the compiled law from now on, in this process
     control_law.use_compiled(law_update)
+
+# --- the server's per-tick path: bound here, registered with their Python owners ---
+probe_gaps: Callable[..., None] = globals()["_probe_gaps"]
+probe_read: Callable[..., None] = globals()["_probe_read"]
+probe_pose: Callable[..., int] = globals()["_probe_pose"]
+sim_exchange: Callable[..., None] = globals()["_sim_exchange"]
+law_tick: Callable[..., float] = globals()["_law_tick"]
+if COMPILED:  # ProbeGeometry and Controller take their per-tick paths compiled from now on
+    probes.use_compiled(probe_pose)
+    controller.use_compiled_tick(law_tick)

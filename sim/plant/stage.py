@@ -246,6 +246,26 @@ class SimulatedStage:
             self.t_s = self._steps / self.servo_rate_hz
         return self._out
 
+    def advance_probed(
+        self,
+        targets_um: Sequence[float] | FloatArray,
+        dt_s: float,
+        out: FloatArray,
+        probes: FloatArray,
+        z: FloatArray,
+        zi: int,
+    ) -> None:
+        """``advance_vector`` into ``out`` (float64, >= ``kernel.R_PROBE + 3``), then the
+        probe set ``probes`` (a ``ProbeGeometry.packed`` and ``ProbeErrors.packed``, joined)
+        reads the new true pose: its raw gaps (µm) into out[R_PROBE:+3], noise from the unit
+        normals z[zi:zi+4]. One compiled call: the server's simulated exchange."""
+        t0, t1, t2 = self._checked_targets(targets_um)
+        n = self.steps_for(dt_s)
+        kernel.sim_exchange(n, self._state, self._const, self._rng, out, t0, t1, t2, probes, z, zi)
+        if n:
+            self._steps += n
+            self.t_s = self._steps / self.servo_rate_hz
+
     def run_law(
         self, law_state: FloatArray, law_config: FloatArray, out: FloatArray, dt_s: float, n: int
     ) -> None:
