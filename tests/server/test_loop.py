@@ -252,3 +252,63 @@ def test_a_device_error_faults_with_its_code_and_text() -> None:
     assert "Voltage out of limits" in snap.fault
     with pytest.raises(FaultError):
         loop.request_move(POSE, "test")
+
+
+class ReadingsStage(SimStage):
+    """The simulated stage driven through ``exchange`` (Readings), as any other backend."""
+
+    def exchange(self, targets_um: Actuators | None, dt_s: float) -> Readings:
+        return super().exchange(targets_um, dt_s)
+
+
+def test_the_packed_exchange_records_what_the_readings_path_records() -> None:
+    """The per-tick path's vectors (SimStage.exchange_packed) change nothing: the same
+    seed driven through Readings gives the same rows, to the bit, and equal snapshots,
+    through a move, a mode switch, a halt and a reset."""
+    fast, slow = make_loop(SimStage(seed=1)), make_loop(ReadingsStage(seed=1))
+    assert fast._packed is not None
+    assert slow._packed is None
+    for loop in (fast, slow):
+        loop.set_mode("closed", "test")
+        loop.wait_on_target(loop.request_move(POSE, "test"), 1.0)
+        loop.halt("test")
+        loop.advance(0.01)
+        loop.reset("test")
+        loop.request_move(Pose(0.0, 0.0, -200.0), "test")
+        loop.advance(0.3)
+    a, b = fast.recorder_window(None, None, None)[1], slow.recorder_window(None, None, None)[1]
+    assert a.shape == b.shape
+    assert a.shape[0] > 300
+    assert np.array_equal(a, b, equal_nan=True)
+    a_snap, b_snap = fast.snapshot(), slow.snapshot()
+    assert replace(a_snap, stats=b_snap.stats) == b_snap  # all but the timing of the ticks
+
+
+def test_a_snapshot_is_decoded_once_and_reads_the_same_in_every_thread() -> None:
+    loop = make_loop()
+    loop.request_move(POSE, "test")
+    snap = loop.advance(0.05)
+    later = loop.advance(0.05)  # the loop's buffers moved on; the snapshot kept its own copy
+    seen: list[tuple[object, ...]] = []
+
+    def read() -> None:
+        seen.append((snap.t_s, snap.tick, snap.setpoint, snap.true, snap.target_um, snap.stats))
+
+    threads = [threading.Thread(target=read) for _ in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(set(seen)) == 1
+    assert seen[0][0] == pytest.approx(0.05)
+    assert seen[0][1] == 50
+    assert later.tick == 100
+    assert later.t_s > snap.t_s
+    copy = replace(snap)  # a plain copy of every field compares, hashes and reads the same
+    assert copy == snap
+    assert snap == copy
+    assert hash(copy) == hash(snap)
+    assert replace(snap, tick=7) != snap
+    assert snap.on_target
+    assert not snap.moving
+    assert snap.measured is not None

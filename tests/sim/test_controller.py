@@ -179,3 +179,43 @@ def test_targets_never_leave_the_stroke(x: float, y: float, g: float, offset: fl
     for _ in range(50):
         out = ctrl.update((5.0, 5.0, 5.0), Pose(x, y, g + offset), 0.001)
         assert all(0.0 <= t <= 10.0 for t in out.targets_um)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_update_into_equals_update(compiled: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The server's per-tick form: the same law on one vector, the same outputs and flag,
+    through a move to on target (ideal actuators: the gauges read last tick's targets)."""
+    import sim.controller as controller_module
+    from sim import control_law
+
+    if not compiled:
+        monkeypatch.setattr(controller_module, "_compiled_tick", None)
+        monkeypatch.setattr(control_law, "compiled_step", None)
+    a, b = Controller(), Controller()
+    for c in (a, b):
+        c.set_mode("closed")
+        c.set_setpoint(Pose(3.0, -2.0, -400.0))
+    v = np.zeros(3 + 3 + control_law.N_OUT + 1)
+    rng = np.random.default_rng(2)
+    strain = np.zeros(3)
+    flags = []
+    for k in range(600):
+        pose = Pose(*(a.kinematics.forward(strain) + rng.normal(0, 0.002, 3)))
+        has = k % 7 != 3
+        out = a.update(tuple(strain), pose if has else None, 1e-3)
+        v[0:3], v[3:6] = strain, pose
+        flag = b.update_into(v, 0, 3, has, 1e-3, 6)
+        o = v[6:].tolist()
+        assert flag == out.on_target == (o[-1] == 1.0)
+        assert tuple(o[0:3]) == out.targets_um
+        assert (tuple(o[3:6]), tuple(o[6:9]), tuple(o[15:18])) == (
+            out.reference,
+            out.pose_estimate,
+            out.correction,
+        )
+        assert tuple(x > 0.5 for x in o[9:12]) == out.on_target_axes
+        assert tuple(x > 0.5 for x in o[12:15]) == out.saturated
+        strain = np.array(out.targets_um)
+        flags.append(flag)
+    assert not flags[0]
+    assert flags[-1]

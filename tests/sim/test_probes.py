@@ -88,3 +88,41 @@ def test_bad_geometry_is_refused(kwargs: dict[str, object], message: str) -> Non
 def test_non_finite_readings_are_refused() -> None:
     with pytest.raises(ValueError, match="finite"):
         GEOM.pose_from_probes((500.0, float("nan"), 500.0))
+
+
+# --- the compiled probe model (the server's per-tick path) against this reference ---
+ERRORS = ProbeErrors(scale_error=(0.01, -0.02, 0.003), offset_um=(0.1, -0.2, 0.3))
+normals = st.lists(st.floats(-5, 5), min_size=4, max_size=4)
+
+
+@given(poses, normals)
+def test_the_compiled_probe_model_equals_the_python_one_to_the_bit(
+    pose: Pose, z: list[float]
+) -> None:
+    from sim.plant import kernel
+
+    v = np.zeros(15)
+    v[0:3] = pose
+    kernel.probe_gaps(GEOM.packed, v, 0, 3)
+    assert tuple(v[3:6].tolist()) == GEOM.probes_from_pose(pose)
+    assert kernel.probe_pose(GEOM.packed, v, 3, 6) == 0
+    assert tuple(v[6:9].tolist()) == GEOM.pose_from_probes(GEOM.probes_from_pose(pose))
+    packed = np.concatenate([GEOM.packed, ERRORS.packed])
+    kernel.probe_read(packed, np.array(z), 0, v, 0, 9)
+    assert tuple(v[9:12].tolist()) == ERRORS.read_z(GEOM, pose, z)
+    GEOM.pose_into(v, 9, 12)  # the registered compiled path, through the geometry
+    assert tuple(v[12:15].tolist()) == GEOM.pose_from_probes(ERRORS.read_z(GEOM, pose, z))
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_pose_into_refuses_a_non_finite_gap_and_writes_nothing(bad: float) -> None:
+    v = np.array([500.0, bad, 500.0, 7.0, 8.0, 9.0])
+    with pytest.raises(ValueError, match="finite"):
+        GEOM.pose_into(v, 0, 3)
+    assert v[3:].tolist() == [7.0, 8.0, 9.0]
+
+
+def test_read_draws_the_four_normals_read_z_takes() -> None:
+    pose = Pose(3.0, -2.0, -400.0)
+    a, b = np.random.default_rng(5), np.random.default_rng(5)
+    assert ERRORS.read(GEOM, pose, a) == ERRORS.read_z(GEOM, pose, b.standard_normal(4).tolist())
