@@ -149,7 +149,7 @@ class ControlLoop:
         self._overruns = 0
         self._periods = 1  # periods of time the next tick covers (more after an overrun)
         self._lateness_s = 0.0
-        self._percentiles = self._ring.summary()
+        self._percentiles = self._ring.window()
         self._snapshot = self._make_snapshot(self._row())
 
     # --- the thread -------------------------------------------------------------
@@ -220,7 +220,7 @@ class ControlLoop:
             late = self._lateness_s if self.clock == "wall" else 0.0
             self._ring.add(late, time.perf_counter() - t0)
             if self._ticks % _STATS_EVERY == 0:
-                self._percentiles = self._ring.summary()
+                self._percentiles = self._ring.window()
             snap = self._snapshot = self._make_snapshot(row)
         if self._waiters:  # read after the snapshot is out: see wait_until
             with self._tick_cond:

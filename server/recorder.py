@@ -4,7 +4,7 @@ Like a PI controller's data recorder (``DRC``/``DRR?``), but for the console's o
 one row per tick in a fixed ring (numpy, preallocated: a tick costs one row copy), with
 every column named for its unit. Moves are indexed by the tick their command was applied
 and the tick they came on target, so a move's step response is a slice of the ring.
-Reads copy under a lock the loop thread holds only for its row write.
+The loop thread writes without a lock; a read drops the rows overwritten while it copied.
 """
 
 from __future__ import annotations
@@ -65,17 +65,17 @@ class Recorder:
         self._width = len(COLUMNS)
         self._ring: FloatArray = np.full((self.size, self._width), np.nan)
         self._n = 0  # rows written so far
+        self._writing = -1  # the last tick whose row was begun (the seqlock of ``_rows``)
         self._lock = threading.Lock()
         self._moves: dict[int, _Move] = {}
         self._open_move = 0
 
     def add(self, row: list[float] | FloatArray, move_id: int, on_target: bool) -> None:
         """One tick's row (``COLUMNS`` order; a longer array is cut to the columns), from
-        the loop thread."""
-        with self._lock:
-            self._ring[self._n % self.size] = row[: self._width]
-            tick = self._n
-            self._n += 1
+        the loop thread (the only writer: it takes no lock, see ``_rows``)."""
+        tick = self._writing = self._n  # begun: its slot held tick - size until now
+        self._ring[tick % self.size] = row[: self._width]
+        self._n = tick + 1  # counted once written
         if move_id != self._open_move:
             self._moves[move_id] = _Move(tick)
             self._open_move = move_id
@@ -90,19 +90,26 @@ class Recorder:
             del self._moves[mid]
 
     def _rows(self, first: int, last: int) -> FloatArray:
-        """Rows of ticks ``first..last`` (inclusive, clipped to what the ring still holds)."""
-        with self._lock:
-            first = max(first, self._n - self.size, 0)
-            last = min(last, self._n - 1)
+        """Rows of ticks ``first..last`` (inclusive, clipped to what the ring still holds).
+
+        The writer does not wait for readers (a tick's row costs one copy, no lock): rows
+        it may have overwritten while they were copied are dropped afterwards, as a
+        seqlock does. Writing tick w reuses the slot of tick w - size, so once the copy is
+        done, the rows after tick ``_writing - size`` are intact."""
+        with self._lock:  # readers one at a time; the writer never takes it
+            n = self._n
+            first = max(first, n - self.size, 0)
+            last = min(last, n - 1)
             if last < first:
                 return np.empty((0, len(COLUMNS)))
             idx = np.arange(first, last + 1) % self.size
-            return self._ring[idx].copy()
+            rows = self._ring[idx]  # a copy (fancy indexing)
+            intact = self._writing + 1 - self.size  # read after the copy
+            return rows if first >= intact else rows[intact - first :]
 
     def window(self, since_s: float | None, until_s: float | None) -> FloatArray:
         """Rows whose ``t_s`` lies in [since_s, until_s] (None: the ring's ends)."""
-        with self._lock:
-            n = self._n
+        n = self._n
         rows = self._rows(n - self.size, n - 1)
         t = rows[:, 0]
         keep = np.ones(len(t), dtype=bool)

@@ -83,14 +83,42 @@ class LatencyRing:
 
     def summary(self) -> tuple[float, float, float, float, float, int]:
         """(lateness p50, p99, max, duration p50, p99) in ms, and the window length."""
+        return self.window().values()
+
+    def window(self) -> LatencyWindow:
+        """A copy of the samples now, whose percentiles are computed when first read: the
+        loop takes one every ``_STATS_EVERY`` ticks, and only a reader pays the sorting."""
         k = min(self._n, self._late.size)
-        if k == 0:
-            return 0.0, 0.0, 0.0, 0.0, 0.0, 0
-        late = self._late[:k] * 1e3
-        dur = self._dur[:k] * 1e3
-        lp50, lp99 = np.percentile(late, (50, 99))
-        dp50, dp99 = np.percentile(dur, (50, 99))
-        return float(lp50), float(lp99), float(late.max()), float(dp50), float(dp99), k
+        return LatencyWindow(self._late[:k].copy(), self._dur[:k].copy())
+
+
+class LatencyWindow:
+    """Lateness and duration samples (s), frozen; ``values`` as ``LatencyRing.summary``."""
+
+    __slots__ = ("_dur", "_late", "_values")
+
+    def __init__(self, late_s: FloatArray, dur_s: FloatArray) -> None:
+        self._late, self._dur = late_s, dur_s
+        self._values: tuple[float, float, float, float, float, int] | None = None
+
+    def values(self) -> tuple[float, float, float, float, float, int]:
+        """(lateness p50, p99, max, duration p50, p99) in ms, and the window length."""
+        if self._values is None:  # two threads may both compute it: the same numbers
+            self._values = _percentiles(self._late, self._dur)
+        return self._values
+
+
+def _percentiles(
+    late_s: FloatArray, dur_s: FloatArray
+) -> tuple[float, float, float, float, float, int]:
+    k = late_s.size
+    if k == 0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0
+    late = late_s * 1e3
+    dur = dur_s * 1e3
+    lp50, lp99 = np.percentile(late, (50, 99))
+    dp50, dp99 = np.percentile(dur, (50, 99))
+    return float(lp50), float(lp99), float(late.max()), float(dp50), float(dp99), k
 
 
 # --- one tick's readings as a float64 vector: a Stage's Readings, NaN where absent ---
@@ -111,7 +139,7 @@ class TickSnapshot(StateSnapshot):
 
     ``raw`` is (row, scalars): a float64 row of ``N_ROW`` (its own copy) and the loop's
     tick, fault, connected, owner, kinematics version, whether the controller's output
-    was applied (``moving``), rate, clock, overruns and latency percentiles. Decoding sets
+    was applied (``moving``), rate, clock, overruns and ``LatencyWindow``. Decoding sets
     every field once to the same values, so readers in several threads agree; it is
     immutable and compares equal to the ``StateSnapshot`` with the same fields.
     """
@@ -165,7 +193,7 @@ _HALTED, _MOVE = INDEX["halted_bool"], INDEX["move_id_int"]
 
 def _decode(row: FloatArray, scalars: tuple[Any, ...]) -> dict[str, Any]:
     """The fields of a ``TickSnapshot`` (NaN in the row is an absent sensor: None)."""
-    tick, fault, connected, owner, kinematics_version, active, rate_hz, clock, overruns, pct = (
+    tick, fault, connected, owner, kinematics_version, active, rate_hz, clock, overruns, window = (
         scalars
     )
     p = row.tolist()
@@ -202,6 +230,6 @@ def _decode(row: FloatArray, scalars: tuple[Any, ...]) -> dict[str, Any]:
         "connected": connected,
         "move_id": int(p[_MOVE]),
         "owner": owner,
-        "stats": LoopStats(rate_hz, clock, tick, overruns, *pct),
+        "stats": LoopStats(rate_hz, clock, tick, overruns, *window.values()),
         "kinematics_version": kinematics_version,
     }

@@ -20,7 +20,6 @@ import math
 import os
 import threading
 import time
-from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -130,7 +129,10 @@ class SimStage:
 
     def exchange(self, targets_um: Actuators | None, dt_s: float) -> Readings:
         v = self._vector
-        self.exchange_packed(targets_um, dt_s, v)
+        targets = None if targets_um is None else np.array(targets_um, dtype=np.float64)
+        if targets is not None and targets.shape != (3,):
+            raise ValueError(f"targets_um needs 3 values, got {targets.size}")
+        self.exchange_packed(targets, dt_s, v)
         p = v.tolist()  # one conversion, then positions (``server.snapshot.RV_*``)
         return Readings(
             t_s=p[RV_T_S],
@@ -142,30 +144,30 @@ class SimStage:
             true_l_um=(p[3], p[4], p[5]),
         )
 
-    def exchange_packed(
-        self, targets_um: Sequence[float] | FloatArray | None, dt_s: float, out: FloatArray
-    ) -> None:
-        """``exchange`` with the readings written into ``out`` (float64, the layout
-        ``server.snapshot.RV_*``) instead of a Readings: the control loop's per-tick path.
-        The same device, noise and memory; the plant and the probes in one compiled call."""
+    def exchange_packed(self, targets_um: FloatArray | None, dt_s: float, out: FloatArray) -> None:
+        """``exchange`` with the targets a float64 array of 3 and the readings written into
+        ``out`` (float64, the layout ``server.snapshot.RV_*``) instead of a Readings: the
+        control loop's per-tick path. The same device, noise and memory; the plant, its
+        stroke check and the probes in one compiled call."""
         if not self._connected:
             raise NotConnectedError("the simulated stage is closed")
-        targets: Sequence[float] | FloatArray
+        targets = targets_um
         if self._stop_pending:  # stop where it is: the gauges' reading becomes the target
             self._stop_pending = False
             lo, hi = self.info.stroke.min_um, self.info.stroke.max_um
-            targets = tuple(min(max(float(v), lo), hi) for v in self.plant.gauge)
-        elif targets_um is None or self._stopped.is_set():
+            targets = np.array([min(max(float(v), lo), hi) for v in self.plant.gauge])
+        elif targets is None or self._stopped.is_set():
             targets = self.plant.targets
-        else:
-            targets = targets_um
         zi = self._zi
         if zi + N_PROBE_Z > self._z.shape[0]:
             self._z, zi = self._rng.standard_normal(_Z_BATCH), 0
-        self.plant.advance_probed(targets, dt_s, out, self._probe_vector(), self._z, zi)
+        if self.probes is not self._packed_for[0] or self.probe_errors is not self._packed_for[1]:
+            self._pack_probes()
+        self.plant.advance_probed(targets, dt_s, out, self._probe_pack, self._z, zi)
         self._zi = zi + N_PROBE_Z
         out[RV_T_S] = self.plant.t_s
-        self._remember()
+        if self._memory_path is not None:
+            self._remember()
 
     def held_targets(self) -> Actuators:
         t = self.plant.targets
@@ -182,12 +184,10 @@ class SimStage:
 
     # --- helpers ----------------------------------------------------------------------
 
-    def _probe_vector(self) -> FloatArray:
-        """The probe set for the kernel (geometry, then errors), rebuilt if either is replaced."""
-        if self.probes is not self._packed_for[0] or self.probe_errors is not self._packed_for[1]:
-            self._packed_for = (self.probes, self.probe_errors)
-            self._probe_pack = np.concatenate([self.probes.packed, self.probe_errors.packed])
-        return self._probe_pack
+    def _pack_probes(self) -> None:
+        """The probe set for the kernel (geometry, then errors), again if either is replaced."""
+        self._packed_for = (self.probes, self.probe_errors)
+        self._probe_pack = np.concatenate([self.probes.packed, self.probe_errors.packed])
 
     def _draw_z(self) -> list[float]:
         """The next four unit normals of the probes' stream (one reading's)."""

@@ -519,17 +519,27 @@ def _sim_exchange(
     c: FloatArray,
     rng: NDArray[np.uint64],
     out: FloatArray,
-    t0: float,
-    t1: float,
-    t2: float,
+    tg: FloatArray,
+    lo: float,
+    hi: float,
+    tol: float,
     pc: FloatArray,
     z: FloatArray,
     zi: int,
-) -> None:
-    """``_advance_packed``, then the probe set ``pc`` reads the new true pose: its raw gaps
-    into out[R_PROBE:R_PROBE+3] (the simulated stage's exchange in one call)."""
+) -> int:
+    """The simulated stage's exchange in one call: the targets tg[0:3] (µm) checked
+    against the stroke [lo, hi] give or take tol and clipped to it (``SimulatedStage.
+    _checked_targets``: 1 is returned, nothing done, when one is outside or not finite),
+    then ``_advance_packed``, then the probe set ``pc`` reads the new true pose: its raw
+    gaps into out[R_PROBE:R_PROBE+3]. Returns 0."""
+    t0, t1, t2 = tg[0], tg[1], tg[2]
+    a, b = lo - tol, hi + tol
+    if not (a <= t0 <= b and a <= t1 <= b and a <= t2 <= b):  # False for NaN too
+        return 1
+    t0, t1, t2 = min(max(t0, lo), hi), min(max(t1, lo), hi), min(max(t2, lo), hi)
     _advance_packed(n_steps, s, c, rng, out, t0, t1, t2)
     _probe_read(pc, z, zi, out, R_TRUE, R_PROBE)
+    return 0
 
 
 def _make_law_tick(law_digest: str) -> Callable[..., float]:
@@ -580,7 +590,7 @@ SIGNATURES = {
     "_probe_read": f"void({_V}, {_V}, int64, {_V}, int64, int64)",
     "_probe_pose": f"int64({_V}, {_V}, int64, int64)",
     "_sim_exchange": (
-        f"void(int64, {_V}, {_V}, {_R}, {_V}, float64, float64, float64, {_V}, {_V}, int64)"
+        f"int64(int64, {_V}, {_V}, {_R}, {_V}, {_V}, float64, float64, float64, {_V}, {_V}, int64)"
     ),
     "_law_tick": f"float64({_V}, {_V}, {_V}, int64, int64, boolean, float64, int64)",
 }
@@ -688,7 +698,7 @@ if COMPILED:  # Controller.update runs the compiled law from now on, in this pro
 probe_gaps: Callable[..., None] = globals()["_probe_gaps"]
 probe_read: Callable[..., None] = globals()["_probe_read"]
 probe_pose: Callable[..., int] = globals()["_probe_pose"]
-sim_exchange: Callable[..., None] = globals()["_sim_exchange"]
+sim_exchange: Callable[..., int] = globals()["_sim_exchange"]
 law_tick: Callable[..., float] = globals()["_law_tick"]
 if COMPILED:  # ProbeGeometry and Controller take their per-tick paths compiled from now on
     probes.use_compiled(probe_pose)

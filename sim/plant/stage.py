@@ -247,21 +247,21 @@ class SimulatedStage:
         return self._out
 
     def advance_probed(
-        self,
-        targets_um: Sequence[float] | FloatArray,
-        dt_s: float,
-        out: FloatArray,
-        probes: FloatArray,
-        z: FloatArray,
-        zi: int,
-    ) -> None:
+        self, targets_um: FloatArray, dt_s: float, out: FloatArray, probes: FloatArray,
+        z: FloatArray, zi: int,
+    ) -> None:  # fmt: skip
         """``advance_vector`` into ``out`` (float64, >= ``kernel.R_PROBE + 3``), then the
         probe set ``probes`` (a ``ProbeGeometry.packed`` and ``ProbeErrors.packed``, joined)
         reads the new true pose: its raw gaps (µm) into out[R_PROBE:+3], noise from the unit
-        normals z[zi:zi+4]. One compiled call: the server's simulated exchange."""
-        t0, t1, t2 = self._checked_targets(targets_um)
+        normals z[zi:zi+4]. One compiled call, the targets (a float64 array of 3) checked
+        and clipped inside it: the server's simulated exchange."""
         n = self.steps_for(dt_s)
-        kernel.sim_exchange(n, self._state, self._const, self._rng, out, t0, t1, t2, probes, z, zi)
+        lo, hi = self._stroke_um
+        c, s = self._const, self._state
+        if kernel.sim_exchange(n, s, c, self._rng, out, targets_um, lo, hi, _STROKE_TOL_UM,
+                               probes, z, zi):  # fmt: skip
+            self._checked_targets(targets_um)  # refused: raise with the reason
+            raise ValueError(f"targets_um {targets_um} refused")  # pragma: no cover
         if n:
             self._steps += n
             self.t_s = self._steps / self.servo_rate_hz

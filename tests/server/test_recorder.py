@@ -74,3 +74,33 @@ def test_the_ring_wraps_and_keeps_the_newest() -> None:
     assert len(rows) == 100
     assert rows[0, 0] == pytest.approx(1.5)
     assert rows[-1, 0] == pytest.approx(2.49)
+
+
+def test_reads_never_see_a_row_the_writer_is_overwriting() -> None:
+    """The loop writes without a lock: a read racing a wrapping writer returns only whole,
+    consecutive rows (each row here is its tick number in every column)."""
+    import threading
+
+    rec = Recorder(rate_hz=100.0, seconds=0.5)  # 50 rows: the writer laps it constantly
+    stop = threading.Event()
+
+    def write() -> None:
+        tick = 0
+        while not stop.is_set():
+            rec.add(np.full(len(COLUMNS), float(tick)), move_id=1, on_target=False)
+            tick += 1
+
+    writer = threading.Thread(target=write)
+    writer.start()
+    try:
+        reads = 0
+        while reads < 2000:
+            rows = rec.window(None, None)
+            if len(rows) == 0:
+                continue
+            reads += 1
+            assert np.all(rows == rows[:, :1]), "a torn row"
+            assert np.all(np.diff(rows[:, 0]) == 1.0), "rows out of order"
+    finally:
+        stop.set()
+        writer.join()
