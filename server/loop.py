@@ -95,6 +95,7 @@ class ControlLoop:
         self.rate_hz = min(rate_hz, stage.info.max_rate_hz)
         _fit_controller(controller, stage.info.stroke, self.rate_hz)
         self.clock: ClockName = clock
+        self._wall = clock == "wall"
         self.realtime = realtime
         self._ctl = controller
         self.kinematics = kinematics
@@ -106,7 +107,7 @@ class ControlLoop:
         self._ring = LatencyRing()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self._stop_now = threading.Event()  # a halt asked from another thread, not yet applied
+        self._stop_now = False  # a halt asked from another thread, not yet applied
         self._params_path = params_path
         self._load_parameters()
         self.kinematics_version = 0  # bumped at every calibration swap (StageLink re-fetches)
@@ -216,8 +217,9 @@ class ControlLoop:
             except Exception as exc:
                 self._on_fault(exc)
             self._ticks += 1
-            row = self._record()
-            late = self._lateness_s if self.clock == "wall" else 0.0
+            row = self._row()  # the recorder's row, then the snapshot's own copy of the tick
+            self.recorder.add(row, self._applied_move, self._active and self._on_target)
+            late = self._lateness_s if self._wall else 0.0
             self._ring.add(late, time.perf_counter() - t0)
             if self._ticks % _STATS_EVERY == 0:
                 self._percentiles = self._ring.window()
@@ -244,10 +246,16 @@ class ControlLoop:
         on_target = self._ctl.update_into(
             self._tv, RV_STRAIN, _TV_MEASURED, self._has_measured, dt_s, _TV_OUT[nxt]
         )
-        if self._stop_now.is_set():  # a halt overtook this tick: command nothing
+        if self._stop_now:  # a halt overtook this tick: command nothing
             self._exchange(None, dt_s)
             return
-        self._exchange(self._targets_in[nxt], dt_s)
+        packed, v = self._packed, self._tv
+        if packed is not None and "exchange" not in self._stage_vars:  # _exchange, inlined
+            packed(self._targets_in[nxt], dt_s, v)
+            self.kinematics.pose_into(v, RV_PROBE, _TV_MEASURED)
+            self._has_measured = True
+        else:
+            self._exchange(self._targets_in[nxt], dt_s)
         self._slot, self._active, self._on_target = nxt, True, on_target
 
     def _exchange(self, targets_um: FloatArray | None, dt_s: float) -> None:
@@ -335,7 +343,7 @@ class ControlLoop:
         if not self._connected:
             raise NotConnectedError("the stage is not connected; waiting for the link to return")
         self.stage.rearm()
-        self._stop_now.clear()
+        self._stop_now = False
         self._fault = None
         self._halted = False
         self._active = False
@@ -391,19 +399,13 @@ class ControlLoop:
         saturated flags): one gather of the tick vector, by whether an output is applied."""
         v, ctl = self._tv, self._ctl
         seen = (ctl.setpoint, ctl.mode, self._halted, self._applied_move)
-        if seen != self._seen:  # changed by a command, a reset or a calibration
+        if seen != self._seen:  # changed by a command, a reset or a calibration: rarely
             self._seen = seen
             v[_TV_SETPOINT : _TV_SETPOINT + 3] = ctl.setpoint
             v[_TV_CLOSED] = float(ctl.mode == "closed")
             v[_TV_HALTED] = float(self._halted)
             v[_TV_MOVE] = float(self._applied_move)
         return v[_ROW_FROM[self._slot if self._active else 2]]
-
-    def _record(self) -> FloatArray:
-        """This tick's row into the recorder (``server.recorder.COLUMNS`` order)."""
-        row = self._row()
-        self.recorder.add(row, self._applied_move, self._active and self._on_target)
-        return row
 
     def recorder_window(
         self, since_s: float | None, until_s: float | None, columns: list[str] | None
@@ -501,7 +503,7 @@ class ControlLoop:
     def halt(self, source: str) -> None:
         """Stop where the stage is, now, from any thread. Always accepted; motion is refused
         until ``reset``. The backend's thread-safe stop acts before the queue is read."""
-        self._stop_now.set()
+        self._stop_now = True  # one store: atomic, seen by the loop thread's next read
         with self._gate.lock:
             self._gate.halted = True
         try:

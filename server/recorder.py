@@ -80,9 +80,10 @@ class Recorder:
             self._moves[move_id] = _Move(tick)
             self._open_move = move_id
             self._forget_old()
-        move = self._moves.get(move_id)
-        if move is not None and on_target and move.settled_tick is None:
-            move.settled_tick = tick
+        if on_target:
+            move = self._moves.get(move_id)
+            if move is not None and move.settled_tick is None:
+                move.settled_tick = tick
 
     def _forget_old(self) -> None:
         oldest = self._n - self.size

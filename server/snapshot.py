@@ -9,6 +9,8 @@ tick's readings as a vector (``RV_*``), the form the loop's per-tick path keeps 
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from typing import Any, Literal
 
@@ -73,10 +75,11 @@ class LatencyRing:
     def __init__(self, size: int = 2000) -> None:
         self._late = np.zeros(size)
         self._dur = np.zeros(size)
+        self._size = size
         self._n = 0
 
     def add(self, lateness_s: float, duration_s: float) -> None:
-        i = self._n % self._late.size
+        i = self._n % self._size
         self._late[i] = lateness_s
         self._dur[i] = duration_s
         self._n += 1
@@ -135,12 +138,12 @@ _FIELDS = tuple(f.name for f in fields(StateSnapshot))
 
 
 class TickSnapshot(StateSnapshot):
-    """A ``StateSnapshot`` whose fields are decoded from its tick's row on the first read.
+    """A ``StateSnapshot`` whose fields are each decoded from its tick's row when first read.
 
     ``raw`` is (row, scalars): a float64 row of ``N_ROW`` (its own copy) and the loop's
     tick, fault, connected, owner, kinematics version, whether the controller's output
-    was applied (``moving``), rate, clock, overruns and ``LatencyWindow``. Decoding sets
-    every field once to the same values, so readers in several threads agree; it is
+    was applied (``moving``), rate, clock, overruns and ``LatencyWindow``. A field decodes
+    to the same value however often, so readers in several threads agree; it is
     immutable and compares equal to the ``StateSnapshot`` with the same fields.
     """
 
@@ -151,11 +154,12 @@ class TickSnapshot(StateSnapshot):
             raw = object.__getattribute__(self, "_raw")
         except AttributeError:  # a copy made by its fields (dataclasses.replace): all set
             raise AttributeError(name) from None
-        if name not in _FIELDS:
+        decode = _DECODE.get(name)
+        if decode is None:
             raise AttributeError(name)
-        for key, value in _decode(*raw).items():
-            object.__setattr__(self, key, value)
-        return object.__getattribute__(self, name)
+        value = decode(*raw)  # this field alone: a predicate reads two or three a tick
+        object.__setattr__(self, name, value)
+        return value
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, StateSnapshot):
@@ -191,45 +195,61 @@ _CLOSED, _ONT, _ONT_X = (
 _HALTED, _MOVE = INDEX["halted_bool"], INDEX["move_id_int"]
 
 
-def _decode(row: FloatArray, scalars: tuple[Any, ...]) -> dict[str, Any]:
-    """The fields of a ``TickSnapshot`` (NaN in the row is an absent sensor: None)."""
-    tick, fault, connected, owner, kinematics_version, active, rate_hz, clock, overruns, window = (
-        scalars
-    )
-    p = row.tolist()
+Decoder = Callable[[FloatArray, tuple[Any, ...]], Any]
 
-    def triple(i: int) -> Triple:
-        return (p[i], p[i + 1], p[i + 2])
 
-    def maybe(i: int) -> Triple | None:
-        return None if p[i] != p[i] else (p[i], p[i + 1], p[i + 2])
+def _flag(i: int) -> Decoder:
+    return lambda r, s: float(r[i]) > 0.5
 
-    def flags(i: int) -> Flags:
-        return (p[i] > 0.5, p[i + 1] > 0.5, p[i + 2] > 0.5)
 
-    measured, true = maybe(_MEAS), maybe(_TRUE)
-    on_target = p[_ONT] > 0.5
-    return {
-        "t_s": p[_T],
-        "tick": tick,
-        "mode": "closed" if p[_CLOSED] > 0.5 else "open",
-        "setpoint": Pose(*triple(_SP)),
-        "measured": None if measured is None else Pose(*measured),
-        "probe_um": maybe(_PROBE),
-        "true": None if true is None else Pose(*true),
-        "target_um": triple(_TARGET),
-        "strain_um": triple(_STRAIN),
-        "voltage_v": triple(_VOLT),
-        "true_l_um": maybe(_TRUE_L),
-        "on_target": on_target,
-        "on_target_axes": flags(_ONT_X),
-        "saturated": flags(ROW_SATURATED),
-        "moving": active and not on_target,
-        "halted": p[_HALTED] > 0.5,
-        "fault": fault,
-        "connected": connected,
-        "move_id": int(p[_MOVE]),
-        "owner": owner,
-        "stats": LoopStats(rate_hz, clock, tick, overruns, *window.values()),
-        "kinematics_version": kinematics_version,
-    }
+def _flags(i: int) -> Decoder:
+    return lambda r, s: tuple(v > 0.5 for v in r[i : i + 3].tolist())
+
+
+def _triple(i: int) -> Decoder:
+    return lambda r, s: tuple(r[i : i + 3].tolist())
+
+
+def _maybe(i: int) -> Decoder:  # NaN in the row is an absent sensor
+    return lambda r, s: None if math.isnan(r[i]) else tuple(r[i : i + 3].tolist())
+
+
+def _pose(i: int) -> Decoder:
+    return lambda r, s: Pose(*r[i : i + 3].tolist())
+
+
+def _maybe_pose(i: int) -> Decoder:
+    return lambda r, s: None if math.isnan(r[i]) else Pose(*r[i : i + 3].tolist())
+
+
+def _scalar(k: int) -> Decoder:
+    return lambda r, s: s[k]
+
+
+# Each field of a TickSnapshot from (row, scalars); scalars as ``TickSnapshot`` lists them.
+_DECODE: dict[str, Decoder] = {
+    "t_s": lambda r, s: float(r[_T]),
+    "tick": _scalar(0),
+    "mode": lambda r, s: "closed" if r[_CLOSED] > 0.5 else "open",
+    "setpoint": _pose(_SP),
+    "measured": _maybe_pose(_MEAS),
+    "probe_um": _maybe(_PROBE),
+    "true": _maybe_pose(_TRUE),
+    "target_um": _triple(_TARGET),
+    "strain_um": _triple(_STRAIN),
+    "voltage_v": _triple(_VOLT),
+    "true_l_um": _maybe(_TRUE_L),
+    "on_target": _flag(_ONT),
+    "on_target_axes": _flags(_ONT_X),
+    "saturated": _flags(ROW_SATURATED),
+    "moving": lambda r, s: s[5] and not float(r[_ONT]) > 0.5,
+    "halted": _flag(_HALTED),
+    "fault": _scalar(1),
+    "connected": _scalar(2),
+    "move_id": lambda r, s: int(r[_MOVE]),
+    "owner": _scalar(3),
+    "stats": lambda r, s: LoopStats(s[6], s[7], s[0], s[8], *s[9].values()),
+    "kinematics_version": _scalar(4),
+}
+if set(_DECODE) != set(_FIELDS):
+    raise ImportError("TickSnapshot decodes every field of StateSnapshot, and no other")

@@ -18,7 +18,6 @@ import json
 import logging
 import math
 import os
-import threading
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -37,7 +36,7 @@ from server.snapshot import (
 )
 from server.stages import NotConnectedError, Readings, StageInfo
 from sim.plant import PlantParams, PlantReadings, SimulatedStage, kernel
-from sim.plant.kernel import N_PROBE_Z
+from sim.plant.kernel import N_PROBE_Z, PE_N
 from sim.probes import ProbeErrors, ProbeGeometry
 from sim.types import Actuators, FloatArray, Pose
 
@@ -57,6 +56,7 @@ if RV_T_S < kernel.R_PROBE + 3 or N_RV <= RV_T_S:
 _MEMORY_EVERY_S = 0.05  # the device memory is rewritten at most this often
 _SETTLE_S = 0.2  # a restored device settles this long at its targets before reporting
 _Z_BATCH = 4096  # the probes' normal deviates are drawn this many at a time (1024 readings)
+_PZ_N = PE_N + _Z_BATCH
 
 
 def create(settings: Settings) -> SimStage:
@@ -91,11 +91,11 @@ class SimStage:
         self._rng = np.random.default_rng(np.random.SeedSequence([seed, 3]))
         # Drawn in batches: numpy's stream of n draws is that of n single draws, so the
         # probes read the same noise as one standard_normal(4) a reading.
-        self._z = np.empty(0)
-        self._zi = 0
+        # The kernel's probe vector: the probe set (``kernel.PE_N``), then the batch.
+        self._pz = np.zeros(_PZ_N)
+        self._zi = _PZ_N  # empty: the first reading draws the first batch
         self._vector = np.zeros(N_RV)  # exchange()'s scratch readings vector
         self._packed_for: tuple[ProbeGeometry | None, ProbeErrors | None] = (None, None)
-        self._probe_pack = np.empty(0)
         self.info = StageInfo(
             kind="sim",
             stroke=self.plant.stroke,
@@ -109,7 +109,7 @@ class SimStage:
         self._memory_path = memory_path
         self._memory_written_s = -math.inf
         self._memory_targets: tuple[float, ...] | None = None
-        self._stopped = threading.Event()
+        self._stopped = False  # latched by any thread (a bool's write is atomic), read per tick
         self._stop_pending = False  # set by another thread; the loop thread acts on it
         self._connected = False
 
@@ -156,14 +156,14 @@ class SimStage:
             self._stop_pending = False
             lo, hi = self.info.stroke.min_um, self.info.stroke.max_um
             targets = np.array([min(max(float(v), lo), hi) for v in self.plant.gauge])
-        elif targets is None or self._stopped.is_set():
+        elif targets is None or self._stopped:
             targets = self.plant.targets
         zi = self._zi
-        if zi + N_PROBE_Z > self._z.shape[0]:
-            self._z, zi = self._rng.standard_normal(_Z_BATCH), 0
+        if zi + N_PROBE_Z > _PZ_N:
+            zi = self._draw_batch()
         if self.probes is not self._packed_for[0] or self.probe_errors is not self._packed_for[1]:
             self._pack_probes()
-        self.plant.advance_probed(targets, dt_s, out, self._probe_pack, self._z, zi)
+        self.plant.advance_probed(targets, dt_s, out, self._pz, zi)
         self._zi = zi + N_PROBE_Z
         out[RV_T_S] = self.plant.t_s
         if self._memory_path is not None:
@@ -175,27 +175,32 @@ class SimStage:
 
     def emergency_stop(self) -> None:
         """Latch the stop; the loop thread's next exchange holds where the gauges read."""
-        if not self._stopped.is_set():
+        if not self._stopped:
             self._stop_pending = True
-            self._stopped.set()
+            self._stopped = True
 
     def rearm(self) -> None:
-        self._stopped.clear()
+        self._stopped = False
 
     # --- helpers ----------------------------------------------------------------------
 
     def _pack_probes(self) -> None:
         """The probe set for the kernel (geometry, then errors), again if either is replaced."""
         self._packed_for = (self.probes, self.probe_errors)
-        self._probe_pack = np.concatenate([self.probes.packed, self.probe_errors.packed])
+        self._pz[:PE_N] = np.concatenate([self.probes.packed, self.probe_errors.packed])
+
+    def _draw_batch(self) -> int:
+        """The next batch of the probes' unit normals; returns where it starts in ``_pz``."""
+        self._pz[PE_N:] = self._rng.standard_normal(_Z_BATCH)
+        return PE_N
 
     def _draw_z(self) -> list[float]:
         """The next four unit normals of the probes' stream (one reading's)."""
         zi = self._zi
-        if zi + N_PROBE_Z > self._z.shape[0]:
-            self._z, zi = self._rng.standard_normal(_Z_BATCH), 0
+        if zi + N_PROBE_Z > _PZ_N:
+            zi = self._draw_batch()
         self._zi = zi + N_PROBE_Z
-        z: list[float] = self._z[zi : zi + N_PROBE_Z].tolist()
+        z: list[float] = self._pz[zi : zi + N_PROBE_Z].tolist()
         return z
 
     def _readings(self, r: PlantReadings) -> Readings:

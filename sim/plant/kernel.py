@@ -523,22 +523,21 @@ def _sim_exchange(
     lo: float,
     hi: float,
     tol: float,
-    pc: FloatArray,
-    z: FloatArray,
+    pz: FloatArray,
     zi: int,
 ) -> int:
     """The simulated stage's exchange in one call: the targets tg[0:3] (µm) checked
     against the stroke [lo, hi] give or take tol and clipped to it (``SimulatedStage.
     _checked_targets``: 1 is returned, nothing done, when one is outside or not finite),
-    then ``_advance_packed``, then the probe set ``pc`` reads the new true pose: its raw
-    gaps into out[R_PROBE:R_PROBE+3]. Returns 0."""
+    then ``_advance_packed``, then the probe set pz[:PE_N] reads the new true pose, with
+    the unit normals pz[zi:zi+4]: its raw gaps into out[R_PROBE:R_PROBE+3]. Returns 0."""
     t0, t1, t2 = tg[0], tg[1], tg[2]
     a, b = lo - tol, hi + tol
     if not (a <= t0 <= b and a <= t1 <= b and a <= t2 <= b):  # False for NaN too
         return 1
     t0, t1, t2 = min(max(t0, lo), hi), min(max(t1, lo), hi), min(max(t2, lo), hi)
     _advance_packed(n_steps, s, c, rng, out, t0, t1, t2)
-    _probe_read(pc, z, zi, out, R_TRUE, R_PROBE)
+    _probe_read(pz, pz, zi, out, R_TRUE, R_PROBE)
     return 0
 
 
@@ -590,7 +589,7 @@ SIGNATURES = {
     "_probe_read": f"void({_V}, {_V}, int64, {_V}, int64, int64)",
     "_probe_pose": f"int64({_V}, {_V}, int64, int64)",
     "_sim_exchange": (
-        f"int64(int64, {_V}, {_V}, {_R}, {_V}, {_V}, float64, float64, float64, {_V}, {_V}, int64)"
+        f"int64(int64, {_V}, {_V}, {_R}, {_V}, {_V}, float64, float64, float64, {_V}, int64)"
     ),
     "_law_tick": f"float64({_V}, {_V}, {_V}, int64, int64, boolean, float64, int64)",
 }

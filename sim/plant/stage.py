@@ -247,19 +247,18 @@ class SimulatedStage:
         return self._out
 
     def advance_probed(
-        self, targets_um: FloatArray, dt_s: float, out: FloatArray, probes: FloatArray,
-        z: FloatArray, zi: int,
-    ) -> None:  # fmt: skip
+        self, targets_um: FloatArray, dt_s: float, out: FloatArray, probes: FloatArray, zi: int
+    ) -> None:
         """``advance_vector`` into ``out`` (float64, >= ``kernel.R_PROBE + 3``), then the
-        probe set ``probes`` (a ``ProbeGeometry.packed`` and ``ProbeErrors.packed``, joined)
-        reads the new true pose: its raw gaps (µm) into out[R_PROBE:+3], noise from the unit
-        normals z[zi:zi+4]. One compiled call, the targets (a float64 array of 3) checked
-        and clipped inside it: the server's simulated exchange."""
-        n = self.steps_for(dt_s)
+        probe set reads the new true pose: its raw gaps (µm) into out[R_PROBE:+3]. ``probes``
+        is a ``ProbeGeometry.packed`` and a ``ProbeErrors.packed`` (``kernel.PE_N``), then
+        unit normals, of which probes[zi:zi+4] are this reading's. One compiled call, the
+        targets (a float64 array of 3) checked and clipped inside it: the server's exchange."""
+        n = self._last_steps if dt_s == self._last_dt_s else self.steps_for(dt_s)
         lo, hi = self._stroke_um
         c, s = self._const, self._state
         if kernel.sim_exchange(n, s, c, self._rng, out, targets_um, lo, hi, _STROKE_TOL_UM,
-                               probes, z, zi):  # fmt: skip
+                               probes, zi):  # fmt: skip
             self._checked_targets(targets_um)  # refused: raise with the reason
             raise ValueError(f"targets_um {targets_um} refused")  # pragma: no cover
         if n:
