@@ -86,16 +86,15 @@ class SimStage:
                 f"loop rate {rate_hz:g} Hz must divide the servo rate "
                 f"{self.plant.servo_rate_hz:g} Hz (e.g. 1000, 2000, 500)"
             )
+        # The kernel's probe vector: the probe set (``kernel.PE_N``), then the batch.
+        self._pz = np.zeros(_PZ_N)
         self.probes = probes if probes is not None else ProbeGeometry()
         self.probe_errors = probe_errors if probe_errors is not None else ProbeErrors()
         self._rng = np.random.default_rng(np.random.SeedSequence([seed, 3]))
         # Drawn in batches: numpy's stream of n draws is that of n single draws, so the
         # probes read the same noise as one standard_normal(4) a reading.
-        # The kernel's probe vector: the probe set (``kernel.PE_N``), then the batch.
-        self._pz = np.zeros(_PZ_N)
         self._zi = _PZ_N  # empty: the first reading draws the first batch
         self._vector = np.zeros(N_RV)  # exchange()'s scratch readings vector
-        self._packed_for: tuple[ProbeGeometry | None, ProbeErrors | None] = (None, None)
         self.info = StageInfo(
             kind="sim",
             stroke=self.plant.stroke,
@@ -161,8 +160,6 @@ class SimStage:
         zi = self._zi
         if zi + N_PROBE_Z > _PZ_N:
             zi = self._draw_batch()
-        if self.probes is not self._packed_for[0] or self.probe_errors is not self._packed_for[1]:
-            self._pack_probes()
         self.plant.advance_probed(targets, dt_s, out, self._pz, zi)
         self._zi = zi + N_PROBE_Z
         out[RV_T_S] = self.plant.t_s
@@ -184,10 +181,25 @@ class SimStage:
 
     # --- helpers ----------------------------------------------------------------------
 
-    def _pack_probes(self) -> None:
-        """The probe set for the kernel (geometry, then errors), again if either is replaced."""
-        self._packed_for = (self.probes, self.probe_errors)
-        self._pz[:PE_N] = np.concatenate([self.probes.packed, self.probe_errors.packed])
+    @property
+    def probes(self) -> ProbeGeometry:
+        """Where the probes look (the console's nominal geometry is its own copy)."""
+        return self._probes
+
+    @probes.setter
+    def probes(self, geometry: ProbeGeometry) -> None:
+        self._probes = geometry
+        self._pz[: kernel.PG_N] = geometry.packed  # the kernel's copy, set when replaced
+
+    @property
+    def probe_errors(self) -> ProbeErrors:
+        """How the simulated probes deviate from the geometry (noise, scale, offset)."""
+        return self._probe_errors
+
+    @probe_errors.setter
+    def probe_errors(self, errors: ProbeErrors) -> None:
+        self._probe_errors = errors
+        self._pz[kernel.PG_N : PE_N] = errors.packed
 
     def _draw_batch(self) -> int:
         """The next batch of the probes' unit normals; returns where it starts in ``_pz``."""

@@ -312,3 +312,17 @@ def test_a_snapshot_is_decoded_once_and_reads_the_same_in_every_thread() -> None
     assert snap.on_target
     assert not snap.moving
     assert snap.measured is not None
+
+
+def test_replacing_the_simulated_probe_errors_reaches_the_compiled_reading() -> None:
+    from sim.probes import ProbeErrors
+
+    plain, offset = SimStage(seed=5), SimStage(seed=5)
+    offset.probe_errors = ProbeErrors(offset_um=(1.5, 0.0, -0.5))
+    for stage in (plain, offset):
+        stage.connect()
+    a = plain.exchange(Actuators(5.0, 5.0, 5.0), 1e-3).probe_um
+    b = offset.exchange(Actuators(5.0, 5.0, 5.0), 1e-3).probe_um
+    assert a is not None
+    assert b is not None
+    assert_allclose(np.subtract(b, a), (1.5, 0.0, -0.5), atol=1e-9)
