@@ -7,7 +7,8 @@ placement is not given, this is the usual one for an x-y-θ stage). The exact ga
 ray-plane intersection of the probe axis with the rotated target plane; the pose comes
 back by Newton from the linearised map, and ``ProbeErrors`` lets a simulated device read
 with noise, scale and offset errors that the console's nominal ``ProbeGeometry`` does not
-know about.
+know about. The server's tick runs the same arithmetic compiled (``sim.plant.kernel``,
+registered by ``use_compiled``); this module stays its reference, equal to the bit.
 """
 
 from __future__ import annotations

@@ -114,8 +114,20 @@ def test_the_compiled_probe_model_equals_the_python_one_to_the_bit(
     assert tuple(v[12:15].tolist()) == GEOM.pose_from_probes(ERRORS.read_z(GEOM, pose, z))
 
 
+@pytest.mark.parametrize("compiled", [True, False])
 @pytest.mark.parametrize("bad", [np.nan, np.inf])
-def test_pose_into_refuses_a_non_finite_gap_and_writes_nothing(bad: float) -> None:
+def test_pose_into_refuses_a_non_finite_gap_and_writes_nothing(
+    bad: float, compiled: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import sim.probes
+    from sim.plant import kernel  # loading the simulator registers the compiled path
+
+    assert (sim.probes.compiled_pose is not None) == kernel.COMPILED
+    if not compiled:  # a hardware stage process, which never loads the simulator
+        monkeypatch.setattr(sim.probes, "compiled_pose", None)
+    good = np.array([501.0, 499.0, 500.5, 0.0, 0.0, 0.0])
+    GEOM.pose_into(good, 0, 3)
+    assert tuple(good[3:].tolist()) == GEOM.pose_from_probes((501.0, 499.0, 500.5))
     v = np.array([500.0, bad, 500.0, 7.0, 8.0, 9.0])
     with pytest.raises(ValueError, match="finite"):
         GEOM.pose_into(v, 0, 3)
