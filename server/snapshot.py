@@ -9,8 +9,6 @@ tick's readings as a vector (``RV_*``), the form the loop's per-tick path keeps 
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable
 from dataclasses import dataclass, fields
 from typing import Any, Literal
 
@@ -138,7 +136,7 @@ _FIELDS = tuple(f.name for f in fields(StateSnapshot))
 
 
 class TickSnapshot(StateSnapshot):
-    """A ``StateSnapshot`` whose fields are each decoded from its tick's row when first read.
+    """A ``StateSnapshot`` whose fields are decoded from its tick's row when first read.
 
     ``raw`` is (row, scalars): a float64 row of ``N_ROW`` (its own copy) and the loop's
     tick, fault, connected, owner, kinematics version, whether the controller's output
@@ -154,12 +152,17 @@ class TickSnapshot(StateSnapshot):
             raw = object.__getattribute__(self, "_raw")
         except AttributeError:  # a copy made by its fields (dataclasses.replace): all set
             raise AttributeError(name) from None
-        decode = _DECODE.get(name)
-        if decode is None:
+        if name == "stats":  # apart: its percentiles are the one costly part
+            stats = _decode_stats(*raw)
+            object.__setattr__(self, name, stats)
+            return stats
+        if name not in _FIELDS:
             raise AttributeError(name)
-        value = decode(*raw)  # this field alone: a predicate reads two or three a tick
-        object.__setattr__(self, name, value)
-        return value
+        # Every other field at once: each first read of a field costs a caught
+        # AttributeError, and the row converts to floats once.
+        for put, value in zip(_PUT, _decode(*raw).values(), strict=True):
+            put(self, value)
+        return object.__getattribute__(self, name)
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, StateSnapshot):
@@ -195,61 +198,50 @@ _CLOSED, _ONT, _ONT_X = (
 _HALTED, _MOVE = INDEX["halted_bool"], INDEX["move_id_int"]
 
 
-Decoder = Callable[[FloatArray, tuple[Any, ...]], Any]
+def _decode(row: FloatArray, scalars: tuple[Any, ...]) -> dict[str, Any]:
+    """Every field of a TickSnapshot but ``stats``, from (row, scalars): one conversion of
+    the row to floats, then positions (NaN in the row is an absent sensor: None)."""
+    tick, fault, connected, owner, kinematics_version, active = scalars[:6]
+    p = row.tolist()
+
+    def maybe(i: int) -> Triple | None:
+        return None if p[i] != p[i] else (p[i], p[i + 1], p[i + 2])
+
+    measured, true = maybe(_MEAS), maybe(_TRUE)
+    on_target = p[_ONT] > 0.5
+    a, s = _ONT_X, ROW_SATURATED
+    return {
+        "t_s": p[_T],
+        "tick": tick,
+        "mode": "closed" if p[_CLOSED] > 0.5 else "open",
+        "setpoint": Pose(p[_SP], p[_SP + 1], p[_SP + 2]),
+        "measured": None if measured is None else Pose(*measured),
+        "probe_um": maybe(_PROBE),
+        "true": None if true is None else Pose(*true),
+        "target_um": (p[_TARGET], p[_TARGET + 1], p[_TARGET + 2]),
+        "strain_um": (p[_STRAIN], p[_STRAIN + 1], p[_STRAIN + 2]),
+        "voltage_v": (p[_VOLT], p[_VOLT + 1], p[_VOLT + 2]),
+        "true_l_um": maybe(_TRUE_L),
+        "on_target": on_target,
+        "on_target_axes": (p[a] > 0.5, p[a + 1] > 0.5, p[a + 2] > 0.5),
+        "saturated": (p[s] > 0.5, p[s + 1] > 0.5, p[s + 2] > 0.5),
+        "moving": active and not on_target,
+        "halted": p[_HALTED] > 0.5,
+        "fault": fault,
+        "connected": connected,
+        "move_id": int(p[_MOVE]),
+        "owner": owner,
+        "kinematics_version": kinematics_version,
+    }
 
 
-def _flag(i: int) -> Decoder:
-    return lambda r, s: float(r[i]) > 0.5
+def _decode_stats(row: FloatArray, scalars: tuple[Any, ...]) -> LoopStats:
+    tick, rate_hz, clock, overruns, window = scalars[0], *scalars[6:]
+    return LoopStats(rate_hz, clock, tick, overruns, *window.values())
 
 
-def _flags(i: int) -> Decoder:
-    return lambda r, s: tuple(v > 0.5 for v in r[i : i + 3].tolist())
-
-
-def _triple(i: int) -> Decoder:
-    return lambda r, s: tuple(r[i : i + 3].tolist())
-
-
-def _maybe(i: int) -> Decoder:  # NaN in the row is an absent sensor
-    return lambda r, s: None if math.isnan(r[i]) else tuple(r[i : i + 3].tolist())
-
-
-def _pose(i: int) -> Decoder:
-    return lambda r, s: Pose(*r[i : i + 3].tolist())
-
-
-def _maybe_pose(i: int) -> Decoder:
-    return lambda r, s: None if math.isnan(r[i]) else Pose(*r[i : i + 3].tolist())
-
-
-def _scalar(k: int) -> Decoder:
-    return lambda r, s: s[k]
-
-
-# Each field of a TickSnapshot from (row, scalars); scalars as ``TickSnapshot`` lists them.
-_DECODE: dict[str, Decoder] = {
-    "t_s": lambda r, s: float(r[_T]),
-    "tick": _scalar(0),
-    "mode": lambda r, s: "closed" if r[_CLOSED] > 0.5 else "open",
-    "setpoint": _pose(_SP),
-    "measured": _maybe_pose(_MEAS),
-    "probe_um": _maybe(_PROBE),
-    "true": _maybe_pose(_TRUE),
-    "target_um": _triple(_TARGET),
-    "strain_um": _triple(_STRAIN),
-    "voltage_v": _triple(_VOLT),
-    "true_l_um": _maybe(_TRUE_L),
-    "on_target": _flag(_ONT),
-    "on_target_axes": _flags(_ONT_X),
-    "saturated": _flags(ROW_SATURATED),
-    "moving": lambda r, s: s[5] and not float(r[_ONT]) > 0.5,
-    "halted": _flag(_HALTED),
-    "fault": _scalar(1),
-    "connected": _scalar(2),
-    "move_id": lambda r, s: int(r[_MOVE]),
-    "owner": _scalar(3),
-    "stats": lambda r, s: LoopStats(s[6], s[7], s[0], s[8], *s[9].values()),
-    "kinematics_version": _scalar(4),
-}
-if set(_DECODE) != set(_FIELDS):
+_DECODED = tuple(_decode(np.zeros(N_ROW), (0,) * 10))
+if {*_DECODED, "stats"} != set(_FIELDS):
     raise ImportError("TickSnapshot decodes every field of StateSnapshot, and no other")
+# The slots' own setters, in _decode's order: they bypass the frozen __setattr__.
+_PUT = tuple(getattr(StateSnapshot, name).__set__ for name in _DECODED)
