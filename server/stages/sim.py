@@ -18,35 +18,45 @@ import json
 import logging
 import math
 import os
-import threading
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from server.snapshot import (
+    N_RV,
+    RV_PROBE,
+    RV_SERVO,
+    RV_STRAIN,
+    RV_T_S,
+    RV_TRUE,
+    RV_TRUE_L,
+    RV_VOLTAGE,
+)
 from server.stages import NotConnectedError, Readings, StageInfo
 from sim.plant import PlantParams, PlantReadings, SimulatedStage, kernel
+from sim.plant.kernel import N_PROBE_Z, PE_N
 from sim.probes import ProbeErrors, ProbeGeometry
-from sim.types import Actuators, Pose
+from sim.types import Actuators, FloatArray, Pose
 
 if TYPE_CHECKING:
     from server.settings import Settings
 
 log = logging.getLogger(__name__)
 
-# advance_vector's layout, unpacked by position in exchange()
-if (kernel.R_TRUE, kernel.R_TIP, kernel.R_GAUGE, kernel.R_VOLTS, kernel.R_SERVO) != (
-    0,
-    3,
-    9,
-    12,
-    15,
-) or kernel.N_READ != 18:
+# The kernel's readings vector is the loop's (``server.snapshot.RV_*``): exchange_packed
+# hands it the loop's vector as it is, and exchange() unpacks it by these positions.
+_KERNEL = (kernel.R_TRUE, kernel.R_TIP, kernel.R_GAUGE, kernel.R_VOLTS, kernel.R_SERVO)
+if (*_KERNEL, kernel.R_PROBE) != (RV_TRUE, RV_TRUE_L, RV_STRAIN, RV_VOLTAGE, RV_SERVO, RV_PROBE):
     raise ImportError("sim.plant.kernel's readings layout changed: update SimStage.exchange")
+if RV_T_S < kernel.R_PROBE + 3 or N_RV <= RV_T_S:
+    raise ImportError("server.snapshot's readings layout overlaps the kernel's")
 
 _MEMORY_EVERY_S = 0.05  # the device memory is rewritten at most this often
 _SETTLE_S = 0.2  # a restored device settles this long at its targets before reporting
+_Z_BATCH = 4096  # the probes' normal deviates are drawn this many at a time (1024 readings)
+_PZ_N = PE_N + _Z_BATCH
 
 
 def create(settings: Settings) -> SimStage:
@@ -76,9 +86,15 @@ class SimStage:
                 f"loop rate {rate_hz:g} Hz must divide the servo rate "
                 f"{self.plant.servo_rate_hz:g} Hz (e.g. 1000, 2000, 500)"
             )
+        # The kernel's probe vector: the probe set (``kernel.PE_N``), then the batch.
+        self._pz = np.zeros(_PZ_N)
         self.probes = probes if probes is not None else ProbeGeometry()
         self.probe_errors = probe_errors if probe_errors is not None else ProbeErrors()
         self._rng = np.random.default_rng(np.random.SeedSequence([seed, 3]))
+        # Drawn in batches: numpy's stream of n draws is that of n single draws, so the
+        # probes read the same noise as one standard_normal(4) a reading.
+        self._zi = _PZ_N  # empty: the first reading draws the first batch
+        self._vector = np.zeros(N_RV)  # exchange()'s scratch readings vector
         self.info = StageInfo(
             kind="sim",
             stroke=self.plant.stroke,
@@ -92,7 +108,7 @@ class SimStage:
         self._memory_path = memory_path
         self._memory_written_s = -math.inf
         self._memory_targets: tuple[float, ...] | None = None
-        self._stopped = threading.Event()
+        self._stopped = False  # latched by any thread (a bool's write is atomic), read per tick
         self._stop_pending = False  # set by another thread; the loop thread acts on it
         self._connected = False
 
@@ -111,32 +127,44 @@ class SimStage:
         self._connected = False
 
     def exchange(self, targets_um: Actuators | None, dt_s: float) -> Readings:
+        v = self._vector
+        targets = None if targets_um is None else np.array(targets_um, dtype=np.float64)
+        if targets is not None and targets.shape != (3,):
+            raise ValueError(f"targets_um needs 3 values, got {targets.size}")
+        self.exchange_packed(targets, dt_s, v)
+        p = v.tolist()  # one conversion, then positions (``server.snapshot.RV_*``)
+        return Readings(
+            t_s=p[RV_T_S],
+            strain_um=(p[9], p[10], p[11]),
+            voltage_v=(p[12], p[13], p[14]),
+            probe_um=(p[18], p[19], p[20]),
+            servo_on=(p[15] > 0.5, p[16] > 0.5, p[17] > 0.5),
+            true_pose=Pose(p[0], p[1], p[2]),
+            true_l_um=(p[3], p[4], p[5]),
+        )
+
+    def exchange_packed(self, targets_um: FloatArray | None, dt_s: float, out: FloatArray) -> None:
+        """``exchange`` with the targets a float64 array of 3 and the readings written into
+        ``out`` (float64, the layout ``server.snapshot.RV_*``) instead of a Readings: the
+        control loop's per-tick path. The same device, noise and memory; the plant, its
+        stroke check and the probes in one compiled call."""
         if not self._connected:
             raise NotConnectedError("the simulated stage is closed")
+        targets = targets_um
         if self._stop_pending:  # stop where it is: the gauges' reading becomes the target
             self._stop_pending = False
             lo, hi = self.info.stroke.min_um, self.info.stroke.max_um
-            targets = tuple(min(max(float(v), lo), hi) for v in self.plant.gauge)
-        elif self._stopped.is_set() or targets_um is None:
-            targets = tuple(float(v) for v in self.plant.targets)
-        else:
-            targets = tuple(targets_um)
-        # The plant's readings vector, not PlantReadings: one record per tick, not two.
-        x, y, g, l0, l1, l2, _, _, _, s0, s1, s2, v0, v1, v2, o0, o1, o2 = (
-            self.plant.advance_vector(targets, dt_s).tolist()
-        )
-        true_pose = Pose(x, y, g)
-        readings = Readings(
-            t_s=self.plant.t_s,
-            strain_um=(s0, s1, s2),
-            voltage_v=(v0, v1, v2),
-            probe_um=self.probe_errors.read(self.probes, true_pose, self._rng),
-            servo_on=(o0 > 0.5, o1 > 0.5, o2 > 0.5),
-            true_pose=true_pose,
-            true_l_um=(l0, l1, l2),
-        )
-        self._remember()
-        return readings
+            targets = np.array([min(max(float(v), lo), hi) for v in self.plant.gauge])
+        elif targets is None or self._stopped:
+            targets = self.plant.targets
+        zi = self._zi
+        if zi + N_PROBE_Z > _PZ_N:
+            zi = self._draw_batch()
+        self.plant.advance_probed(targets, dt_s, out, self._pz, zi)
+        self._zi = zi + N_PROBE_Z
+        out[RV_T_S] = self.plant.t_s
+        if self._memory_path is not None:
+            self._remember()
 
     def held_targets(self) -> Actuators:
         t = self.plant.targets
@@ -144,17 +172,51 @@ class SimStage:
 
     def emergency_stop(self) -> None:
         """Latch the stop; the loop thread's next exchange holds where the gauges read."""
-        if not self._stopped.is_set():
+        if not self._stopped:
             self._stop_pending = True
-            self._stopped.set()
+            self._stopped = True
 
     def rearm(self) -> None:
-        self._stopped.clear()
+        self._stopped = False
 
     # --- helpers ----------------------------------------------------------------------
 
+    @property
+    def probes(self) -> ProbeGeometry:
+        """Where the probes look (the console's nominal geometry is its own copy)."""
+        return self._probes
+
+    @probes.setter
+    def probes(self, geometry: ProbeGeometry) -> None:
+        self._probes = geometry
+        self._pz[: kernel.PG_N] = geometry.packed  # the kernel's copy, set when replaced
+
+    @property
+    def probe_errors(self) -> ProbeErrors:
+        """How the simulated probes deviate from the geometry (noise, scale, offset)."""
+        return self._probe_errors
+
+    @probe_errors.setter
+    def probe_errors(self, errors: ProbeErrors) -> None:
+        self._probe_errors = errors
+        self._pz[kernel.PG_N : PE_N] = errors.packed
+
+    def _draw_batch(self) -> int:
+        """The next batch of the probes' unit normals; returns where it starts in ``_pz``."""
+        self._pz[PE_N:] = self._rng.standard_normal(_Z_BATCH)
+        return PE_N
+
+    def _draw_z(self) -> list[float]:
+        """The next four unit normals of the probes' stream (one reading's)."""
+        zi = self._zi
+        if zi + N_PROBE_Z > _PZ_N:
+            zi = self._draw_batch()
+        self._zi = zi + N_PROBE_Z
+        z: list[float] = self._pz[zi : zi + N_PROBE_Z].tolist()
+        return z
+
     def _readings(self, r: PlantReadings) -> Readings:
-        probe = self.probe_errors.read(self.probes, r.true_pose, self._rng)
+        probe = self.probe_errors.read_z(self.probes, r.true_pose, self._draw_z())
         return Readings(
             t_s=r.t_s,
             strain_um=r.strain_um,
