@@ -195,6 +195,9 @@ def move_duration_s(
     return max(t_min_s, 1.875 * d / v_max, math.sqrt(5.7735 * d / a_max), t_jerk)
 
 
+_SHORTEST_MOVE_S = 1e-9  # a move shorter than a ns is a jump (and T**5 cannot underflow to 0)
+
+
 def plan_move(
     st: MutableVector, goal: Sequence[float], duration_s: float, offset: Sequence[float]
 ) -> None:
@@ -211,7 +214,7 @@ def plan_move(
         p += offset[i]
         d = goal[i] - p
         st[S_P0 + i], st[S_V0 + i], st[S_A0 + i] = p, v, 0.5 * a
-        if T <= 0.0:  # a jump: the reference is the goal at once
+        if T < _SHORTEST_MOVE_S:  # a jump: the reference is the goal at once
             st[S_P0 + i], st[S_V0 + i], st[S_A0 + i] = goal[i], 0.0, 0.0
             st[S_C3 + i] = st[S_C4 + i] = st[S_C5 + i] = 0.0
         else:
