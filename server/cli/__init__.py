@@ -1,9 +1,9 @@
 """The ``microstage`` command line: ``serve`` and ``experiment <name>``.
 
 Adding a command means adding a module: top-level commands are listed in
-``COMMAND_MODULES``; experiments are the modules of ``server.cli.experiments`` listed in
-``server.cli.experiments.EXPERIMENT_MODULES``. Each module provides the ``Command``
-protocol below.
+``COMMAND_MODULES``; experiments are the modules of ``server.cli.experiments`` registered,
+with their help texts, in ``server.cli.experiments.EXPERIMENTS`` (imported only when run).
+Each command module provides the ``Command`` protocol below.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 from typing import Protocol, cast
@@ -66,7 +67,20 @@ def build_parser(modules: Sequence[str] = COMMAND_MODULES) -> argparse.ArgumentP
     return parser
 
 
+# Read by OpenBLAS (numpy's BLAS) when numpy loads: its default pool of one thread per core
+# costs a CLI process ~0.1 s of CPU to start, for matrices of 3x3 to 6x6 that one thread
+# multiplies faster. A value the user set is kept.
+_BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _one_blas_thread() -> None:
+    """One BLAS thread unless the environment says otherwise; before numpy is imported."""
+    for var in _BLAS_THREAD_VARS:
+        os.environ.setdefault(var, "1")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    _one_blas_thread()  # before the command modules import numpy
     args = build_parser(_modules_for(argv)).parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,

@@ -11,9 +11,10 @@ import argparse
 import importlib
 import json
 import sys
+from collections.abc import Sequence
 from typing import Any, Protocol, cast
 
-from server.cli.experiments import EXPERIMENT_MODULES
+from server.cli.experiments import EXPERIMENTS
 
 NAME = "experiment"
 HELP = "reproduce the paper's figures and tables on the models and the simulated stage"
@@ -34,24 +35,36 @@ class Experiment(Protocol):
         ...
 
 
-def _experiments() -> list[Experiment]:
-    found = []
-    for name in EXPERIMENT_MODULES:
-        try:
-            found.append(cast(Experiment, importlib.import_module(name)))
-        except ModuleNotFoundError as exc:
-            if exc.name != name:
-                raise
-    return found
+class _ExperimentParser(argparse.ArgumentParser):
+    """An experiment's sub-parser that imports its module only when it parses: building
+    the ``experiment`` parser costs nothing, and a run imports one experiment, not all."""
+
+    def __init__(self, *args: Any, module: str = "", **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._module = module
+        self._loaded = False
+
+    def load(self) -> Experiment:
+        """Import the module and add its flags, once."""
+        exp = cast(Experiment, importlib.import_module(self._module))
+        if not self._loaded:
+            self._loaded = True
+            self.add_argument("--json", action="store_true", help="print the result as JSON")
+            exp.add_arguments(self)
+            self.set_defaults(_experiment=exp)
+        return exp
+
+    def parse_known_args(  # type: ignore[override]
+        self, args: Sequence[str] | None = None, namespace: argparse.Namespace | None = None
+    ) -> tuple[argparse.Namespace, list[str]]:
+        self.load()
+        return super().parse_known_args(args, namespace)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="experiment", required=True)
-    for exp in _experiments():
-        p = sub.add_parser(exp.NAME, help=exp.HELP, description=exp.HELP)
-        p.add_argument("--json", action="store_true", help="print the result as JSON")
-        exp.add_arguments(p)
-        p.set_defaults(_experiment=exp)
+    sub = parser.add_subparsers(dest="experiment", required=True, parser_class=_ExperimentParser)
+    for name, entry in EXPERIMENTS.items():
+        sub.add_parser(name, help=entry.help, description=entry.help, module=entry.module)
 
 
 def main(args: argparse.Namespace) -> int:

@@ -5,11 +5,12 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from server.cli.experiments import help_for
 from sim.experiments.ablation import LOOPS, TERMS, ablation
 from sim.types import POSE_FIELDS
 
 NAME = "ablation"
-HELP = "switch each simulated plant term off in turn and rerun Table III's protocol"
+HELP = help_for(NAME)
 
 _SHORT = {"x_um": "x µm", "y_um": "y µm", "gamma_urad": "γ µrad"}
 _MAX_SEEDS = 100

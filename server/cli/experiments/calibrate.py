@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from server.cli.experiments import help_for
 from server.cli.stage_session import add_stage_arguments, sessions
 from sim import paper
 from sim.calibration import DESIGNS, calibrate, split
@@ -26,7 +27,7 @@ from sim.models import MODEL_KINDS
 from sim.types import POSE_FIELDS
 
 NAME = "calibrate"
-HELP = "fit a linear (eq. 5) or quadratic kinematic model from a design or a file; validate it"
+HELP = help_for(NAME)
 
 _DOF = {"x_um": "x (µm)", "y_um": "y (µm)", "gamma_urad": "γ (µrad)"}
 _ROWS = ("x", "y", "γ")

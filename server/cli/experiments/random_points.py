@@ -7,6 +7,7 @@ import math
 import time
 from typing import Any
 
+from server.cli.experiments import help_for
 from server.cli.stage_session import add_stage_arguments, sessions
 from sim import paper
 from sim.controller import LoopMode
@@ -14,7 +15,7 @@ from sim.experiments.random_points import DEFAULT_SETTLE_S, random_points
 from sim.types import POSE_FIELDS
 
 NAME = "random-points"
-HELP = "Tables II/III: N random reachable points, end-effector open and closed loop"
+HELP = help_for(NAME)
 
 _LOOPS: dict[str, tuple[LoopMode, ...]] = {
     "open": ("open",),

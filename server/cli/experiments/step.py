@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from server.cli.experiments import help_for
 from server.cli.plot_step import plot_step
 from server.cli.stage_session import add_stage_arguments, sessions
 from sim.controller import LoopMode
@@ -12,7 +13,7 @@ from sim.experiments.step import pzt_step_pose, step
 from sim.types import POSE_FIELDS, Pose
 
 NAME = "step"
-HELP = "step response (settling time, overshoot) of a PZT or pose step, open and closed loop"
+HELP = help_for(NAME)
 
 _LOOPS: dict[str, tuple[LoopMode, ...]] = {
     "open": ("open",),

@@ -6,13 +6,14 @@ import argparse
 import logging
 from typing import Any
 
+from server.cli.experiments import help_for
 from server.cli.stage_session import add_stage_arguments, sessions
 from sim import paper
 from sim.experiments.sweep import default_curves, sweep
 from sim.plant import DEFAULT_STROKE
 
 NAME = "sweep"
-HELP = "Figure 5: PZT i extended 0 … 10 µm in 1 µm steps, pose of each model"
+HELP = help_for(NAME)
 
 _log = logging.getLogger(__name__)
 

@@ -6,11 +6,12 @@ import argparse
 import math
 from typing import Any
 
+from server.cli.experiments import help_for
 from sim import paper
 from sim.experiments.table1 import LINEAR_MODEL_NAMES, TABLE1_STROKE_UM, table1
 
 NAME = "table1"
-HELP = "Table I: max |linear − non-linear| with each PZT extended alone from 0 to S"
+HELP = help_for(NAME)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

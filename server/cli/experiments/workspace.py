@@ -5,12 +5,13 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from server.cli.experiments import help_for
 from sim import paper
 from sim.experiments.workspace import stroke_for_quoted_gamma_um, workspace
 from sim.linear import JACOBIAN_NAMES
 
 NAME = "workspace"
-HELP = "x, y, γ extremes of the reachable workspace for a PZT stroke range (section 6)"
+HELP = help_for(NAME)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
