@@ -13,23 +13,19 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, NamedTuple, Protocol
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import numpy as np
-from numpy.typing import ArrayLike
 
-from sim.calibration import (
-    Calibration,
-    DesignName,
-    calibrate,
-    holdout_points,
-    random_design,
-    sweep_design,
-)
-from sim.controller import LoopMode
-from sim.models import ModelKind
 from sim.types import FloatArray, Pose
-from sim.workspace import StrokeRange
+
+if TYPE_CHECKING:  # sim.calibration is imported by the protocols that fit: Tables II/III
+    from numpy.typing import ArrayLike  # and the step response do not load it (~5 ms)
+
+    from sim.calibration import Calibration, DesignName
+    from sim.controller import LoopMode
+    from sim.models import ModelKind
+    from sim.workspace import StrokeRange
 
 Triple = tuple[float, float, float]
 READING_PERIOD_S = 0.001  # the DS1104 sampling the probes
@@ -224,6 +220,8 @@ def design_targets(
     repeats: int = 2,
 ) -> FloatArray:
     """The targets of ``design``: "sweeps" (Figure 5, up and down) or "random" (LHS)."""
+    from sim.calibration import random_design, sweep_design
+
     if design == "sweeps":
         return sweep_design(stroke, step_um, repeats)
     if design == "random":
@@ -257,6 +255,8 @@ def run_calibration(
 ) -> Calibration:
     """Visit the design, then held-out points, on one stage; fit and validate held out
     (``sim.calibration.calibrate``: eq. 5 against the identified model)."""
+    from sim.calibration import calibrate, holdout_points
+
     design_seed, holdout_seed = calibration_seeds(s.seed)
     stroke = session.stroke
     targets = design_targets(s.design, stroke, design_seed, s.n_random, s.step_um, s.repeats)

@@ -18,39 +18,39 @@ the kernel then uses numba's JIT.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import importlib.machinery
 import importlib.util
 import logging
 import os
-import shutil
-import subprocess
 import sys
-import sysconfig
-import tempfile
-import warnings
-from pathlib import Path
 from types import ModuleType
+
+# Paths are os.path strings (no pathlib), and subprocess, shutil, tempfile and warnings are
+# imported where a build needs them: every process loads the extension, one in many builds
+# it (~15 ms of imports saved per CLI run).
 
 _log = logging.getLogger(__name__)
 
-_HERE = Path(__file__).resolve().parent
-_SOURCES = (_HERE / "kernel.py", _HERE.parent / "control_law.py")
+_HERE = os.path.dirname(os.path.realpath(__file__))
+_SOURCES = (
+    os.path.join(_HERE, "kernel.py"),
+    os.path.join(os.path.dirname(_HERE), "control_law.py"),
+)
 MODE_ENV = "MICROSTAGE_KERNEL"  # "jit": never build or load the extension
 
 
-def cache_dir() -> Path:
+def cache_dir() -> str:
     """Where numba caches too: $NUMBA_CACHE_DIR, else the package's __pycache__."""
     env = os.environ.get("NUMBA_CACHE_DIR")
-    return Path(env) if env else _HERE / "__pycache__"
+    return env if env else os.path.join(_HERE, "__pycache__")
 
 
 def _numba_stamp() -> bytes:
     spec = importlib.util.find_spec("numba")
     if spec is None or spec.origin is None:
         return b"no numba"
-    return (Path(spec.origin).parent / "_version.py").read_bytes()
+    return _read(os.path.join(os.path.dirname(spec.origin), "_version.py"))
 
 
 def _cpu_stamp() -> bytes:
@@ -73,16 +73,24 @@ def module_name() -> str:
 
     h = hashlib.sha256()
     for path in _SOURCES:
-        h.update(path.read_bytes())
+        h.update(_read(path))
     h.update(_numba_stamp())
     h.update(_cpu_stamp())
-    h.update(f"{numpy.__version__} {sys.version} {sysconfig.get_platform()}".encode())
+    # The extension suffix names the interpreter's ABI and platform (as sysconfig's
+    # platform tag would, without importing sysconfig).
+    abi = importlib.machinery.EXTENSION_SUFFIXES[0]
+    h.update(f"{numpy.__version__} {sys.version} {abi}".encode())
     return "plant_kernel_" + h.hexdigest()[:16]
 
 
-def _path(name: str) -> Path:
+def _read(path: str) -> bytes:
+    with open(path, "rb") as f:
+        return f.read()
+
+
+def _path(name: str) -> str:
     suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
-    return cache_dir() / f"{name}{suffix}"
+    return os.path.join(cache_dir(), f"{name}{suffix}")
 
 
 def load() -> ModuleType | None:
@@ -92,7 +100,8 @@ def load() -> ModuleType | None:
         return None
     name = module_name()
     path = _path(name)
-    if not path.is_file() and not _build(path.parent, path.with_suffix(".failed")):
+    failed = os.path.splitext(path)[0] + ".failed"
+    if not os.path.isfile(path) and not _build(os.path.dirname(path), failed):
         return None
     spec = importlib.util.spec_from_file_location(name, path)
     if spec is None or spec.loader is None:
@@ -106,10 +115,14 @@ def load() -> ModuleType | None:
     return module
 
 
-def _build(out_dir: Path, failed: Path) -> bool:
+def _build(out_dir: str, failed: str) -> bool:
     """Build in a subprocess; a failure is remembered (``failed``) so that later processes
     go straight to the JIT instead of compiling for nothing again."""
-    if failed.exists():
+    import contextlib
+    import shutil
+    import subprocess
+
+    if os.path.exists(failed):
         return False
     if not (os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")):
         _log.info("no C compiler: the plant kernel runs on numba's JIT")
@@ -125,17 +138,21 @@ def _build(out_dir: Path, failed: Path) -> bool:
     if done.returncode != 0:
         tail = done.stderr.strip().splitlines()[-3:]
         _log.warning("ahead-of-time compile of the plant kernel failed: %s", " | ".join(tail))
-        with contextlib.suppress(OSError):  # unwritable: every process retries, still correct
-            failed.write_text("\n".join(tail))
+        # unwritable: every process retries, still correct
+        with contextlib.suppress(OSError), open(failed, "w") as f:
+            f.write("\n".join(tail))
         return False
     return True
 
 
-def build(out_dir: Path) -> Path:
+def build(out_dir: str) -> str:
     """Compile the kernel's entry points with ``numba.pycc`` into out_dir; returns the file.
 
     Written under a temporary name and renamed, so a concurrent build or load never sees
     half a file."""
+    import tempfile
+    import warnings
+
     from sim.plant import kernel
 
     with warnings.catch_warnings():
@@ -143,7 +160,7 @@ def build(out_dir: Path) -> Path:
         from numba.pycc import CC  # type: ignore[attr-defined]
 
     name = module_name()
-    out_dir.mkdir(parents=True, exist_ok=True)
+    os.makedirs(out_dir, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
         cc = CC(name)  # type: ignore[no-untyped-call]
         cc.output_dir = tmp
@@ -156,12 +173,12 @@ def build(out_dir: Path) -> Path:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             cc.compile()
-        built = next(Path(tmp).glob(f"{name}*"))
-        final = out_dir / _path(name).name
-        os.replace(built, final)
+        built = next(n for n in os.listdir(tmp) if n.startswith(name))
+        final = os.path.join(out_dir, os.path.basename(_path(name)))
+        os.replace(os.path.join(tmp, built), final)
     return final
 
 
 if __name__ == "__main__":
     logging.basicConfig(level=logging.INFO)
-    _log.info("built %s", build(Path(sys.argv[1]) if len(sys.argv) > 1 else cache_dir()))
+    _log.info("built %s", build(sys.argv[1] if len(sys.argv) > 1 else cache_dir()))

@@ -34,7 +34,6 @@ import hashlib
 import logging
 import math
 from collections.abc import Callable
-from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -317,7 +316,8 @@ _law_step = control_law.control_law_step
 # numba caches a function by its own file and bytecode only: the fused loop inlines the
 # control law from another file, so a digest of that file rides in its closure, and
 # numba's cache key (which hashes closure contents) changes with the law's source.
-_LAW_DIGEST = hashlib.sha256(Path(control_law.__file__).read_bytes()).hexdigest()
+with open(control_law.__file__, "rb") as _law_source:  # open, not pathlib: an import less
+    _LAW_DIGEST = hashlib.sha256(_law_source.read()).hexdigest()
 
 
 def _make_loop_run(law_digest: str) -> Callable[..., None]:
