@@ -173,6 +173,22 @@ def random_points(
     return RandomPointsResult(seed, n, n * settle_s * len(loops), results)
 
 
+def merge(results: Sequence[RandomPointsResult]) -> RandomPointsResult:
+    """One result from runs of the same points in different loop modes (e.g. one mode
+    each, computed apart): the loops in the order given, their simulated times summed."""
+    if not results:
+        raise ValueError("nothing to merge")
+    first = results[0]
+    if any((r.seed, r.n) != (first.seed, first.n) for r in results):
+        raise ValueError("results of different points cannot be merged")
+    loops: dict[str, LoopSummary] = {}
+    for r in results:
+        if loops.keys() & r.loops.keys():
+            raise ValueError(f"loop modes {sorted(loops.keys() & r.loops.keys())} given twice")
+        loops.update(r.loops)
+    return RandomPointsResult(first.seed, first.n, sum(r.simulated_s for r in results), loops)
+
+
 def table3_ratio(result: RandomPointsResult) -> dict[str, FloatArray]:
     """Our measured mean errors over the paper's Table III, per loop mode (x, y, γ)."""
     out = {}

@@ -3,15 +3,22 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import time
 from typing import Any
 
+from server.cli import forked
 from server.cli.experiments import help_for
 from server.cli.stage_session import add_stage_arguments, sessions
 from sim import paper
 from sim.controller import LoopMode
-from sim.experiments.random_points import DEFAULT_SETTLE_S, random_points
+from sim.experiments.random_points import (
+    DEFAULT_SETTLE_S,
+    RandomPointsResult,
+    merge,
+    random_points,
+)
 from sim.types import POSE_FIELDS
 
 NAME = "random-points"
@@ -39,6 +46,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--plot", metavar="FILE", help="also draw Figure 7 and Table II (FILE.png, .svg or .pdf)"
     )
+    parser.add_argument(
+        "--jobs",
+        type=int,
+        default=0,
+        help="processes for the loop modes on the simulated stage, each on its own fresh stage"
+        " as in turn (same results); default 0: one per mode up to the cores, 1: in turn",
+    )
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -46,11 +60,18 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         raise ValueError("--n must be at least 1")
     if not args.settle_s > 0:
         raise ValueError("--settle-s must be positive")
+    if args.jobs < 0:
+        raise ValueError("--jobs must be 0 (one per loop mode, up to the cores) or more")
     start = time.perf_counter()
+    loops = _LOOPS[args.loop]
     with sessions(args) as factory:
-        result = random_points(
-            args.n, args.seed, _LOOPS[args.loop], settle_s=args.settle_s, sessions=factory
-        )
+        if factory is None:  # the simulator: a fresh stage per mode, so modes run apart
+            jobs = args.jobs if args.jobs else min(len(loops), forked.cores())
+            parts = [functools.partial(_one_mode, args, mode) for mode in loops]
+            result = merge(forked.run_parts(parts, jobs))
+        else:  # one stage for the whole experiment: its modes in turn
+            result = random_points(args.n, args.seed, loops, settle_s=args.settle_s,
+                                   sessions=factory)  # fmt: skip
     out = result.to_dict()
     if args.stage != "sim":  # the simulator's keys stay as they were
         out["stage"] = args.stage
@@ -60,6 +81,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
         out["plot"] = str(plot_points(out, args.plot))
     return out
+
+
+def _one_mode(args: argparse.Namespace, mode: LoopMode) -> RandomPointsResult:
+    return random_points(args.n, args.seed, (mode,), settle_s=args.settle_s)
 
 
 def _points_table(mode: str, loop: dict[str, Any]) -> list[str]:
