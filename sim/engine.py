@@ -100,12 +100,20 @@ def _quiet(series: str, idx: int, n: int, record: dict[str, Any]) -> None:
 
 
 def pose_dict(p: Sequence[float] | FloatArray | None) -> dict[str, float] | None:
-    fields = ("x_um", "y_um", "gamma_urad")
-    return None if p is None else dict(zip(fields, (float(v) for v in p), strict=True))
+    if p is None:
+        return None
+    if len(p) != 3:
+        raise ValueError(f"a pose has 3 values, got {len(p)}")
+    return {"x_um": float(p[0]), "y_um": float(p[1]), "gamma_urad": float(p[2])}
 
 
 def _abs_error(a: Pose | None, b: Pose) -> dict[str, float] | None:
-    return None if a is None else pose_dict(np.abs(np.subtract(a, b)))
+    """|a − b| per DOF in plain floats: the same IEEE values as numpy's, without its
+    per-call cost on three numbers (Tables II/III make one per point)."""
+    if a is None:
+        return None
+    return {"x_um": abs(float(a[0]) - float(b[0])), "y_um": abs(float(a[1]) - float(b[1])),
+            "gamma_urad": abs(float(a[2]) - float(b[2]))}  # fmt: skip
 
 
 # --- Tables II/III -----------------------------------------------------------------

@@ -58,13 +58,16 @@ class PointResult:
 
     @property
     def abs_error(self) -> Pose:
-        return Pose(*np.abs(np.subtract(self.measured, self.desired)).tolist())
+        return _abs_diff(self.measured, self.desired)
 
     @property
     def true_abs_error(self) -> Pose | None:
-        if self.true is None:
-            return None
-        return Pose(*np.abs(np.subtract(self.true, self.desired)).tolist())
+        return None if self.true is None else _abs_diff(self.true, self.desired)
+
+
+def _abs_diff(a: Pose, b: Pose) -> Pose:
+    """|a − b| per DOF in plain floats (numpy's values, at a tenth of its cost)."""
+    return Pose(abs(a[0] - b[0]), abs(a[1] - b[1]), abs(a[2] - b[2]))
 
 
 @dataclass(frozen=True)
@@ -107,7 +110,7 @@ def run_loop(
 def _point(record: dict[str, Any]) -> PointResult:
     def pose(key: str) -> Pose | None:
         d = record[key]
-        return None if d is None else Pose(*(float(v) for v in d.values()))
+        return None if d is None else Pose(d["x_um"], d["y_um"], d["gamma_urad"])
 
     desired, measured = pose("desired"), pose("measured")
     if desired is None or measured is None:
@@ -134,7 +137,7 @@ class RandomPointsResult:
 def _pose_dict(p: Pose | None) -> dict[str, float] | None:
     if p is None:
         return None
-    return dict(zip(POSE_FIELDS, (float(v) for v in p), strict=True))
+    return {"x_um": float(p[0]), "y_um": float(p[1]), "gamma_urad": float(p[2])}
 
 
 def _summary_dict(s: LoopSummary) -> dict[str, Any]:

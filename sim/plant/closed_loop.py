@@ -7,6 +7,7 @@ same exchange the console's control loop makes with a stage backend, minus the w
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,7 +42,7 @@ class ClosedLoop:
         self.output: ControllerOutput | None = None
 
     def _ticks(self, duration_s: float) -> int:
-        if not (np.isfinite(duration_s) and duration_s >= 0):
+        if not (math.isfinite(duration_s) and duration_s >= 0):  # math: a float, not an array
             raise ValueError("require finite duration_s >= 0")
         return round(duration_s / self.dt_s)
 
