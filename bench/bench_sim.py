@@ -94,9 +94,12 @@ def tick_us(n: int = 2000) -> float:
 def cli_run() -> tuple[float, float, float]:
     """(simulated s, child CPU s, wall s) of one 200-point random-points process."""
     cmd = [sys.executable, "-m", "server.cli", "experiment", "random-points", "--n", "200"]
+    # A user's Python writes bytecode caches; PYTHONDONTWRITEBYTECODE (set by some test
+    # harnesses) would make every run compile the project's sources again (~70 ms).
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    done = subprocess.run([*cmd, "--json"], check=True, capture_output=True, text=True)
+    done = subprocess.run([*cmd, "--json"], check=True, capture_output=True, text=True, env=env)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
