@@ -10,6 +10,7 @@ back pickled through a pipe.
 
 from __future__ import annotations
 
+import math
 import os
 import pickle
 import sys
@@ -23,6 +24,22 @@ def cores() -> int:
     if hasattr(os, "sched_getaffinity"):
         return len(os.sched_getaffinity(0))
     return os.cpu_count() or 1
+
+
+def spare_cores() -> int:
+    """Cores beyond this process's own that were idle over the last minute, rounded (the
+    load average, which a process just started is not in yet): on a busy machine a fork
+    adds CPU time (~10 %, measured) and saves no wall time."""
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):  # no load average here: assume the others are idle
+        load = 0.0
+    return max(0, math.floor(cores() - 1 - load + 0.5))
+
+
+def default_jobs(n_parts: int) -> int:
+    """One process per part while there are spare cores, else 1 (in turn)."""
+    return max(1, min(n_parts, 1 + spare_cores()))
 
 
 def can_fork() -> bool:

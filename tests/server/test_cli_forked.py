@@ -62,6 +62,19 @@ def test_serial_with_one_job() -> None:
     ]
 
 
+@pytest.mark.parametrize(
+    ("n_cores", "load", "parts", "jobs"),
+    [(2, 0.2, 2, 2), (2, 0.6, 2, 1), (2, 3.0, 2, 1), (8, 1.0, 2, 2), (8, 1.0, 9, 7),
+     (1, 0.0, 2, 1), (4, 0.0, 1, 1)],
+)  # fmt: skip
+def test_default_jobs_use_the_idle_cores(
+    monkeypatch: pytest.MonkeyPatch, n_cores: int, load: float, parts: int, jobs: int
+) -> None:
+    monkeypatch.setattr(forked, "cores", lambda: n_cores)
+    monkeypatch.setattr(os, "getloadavg", lambda: (load, load, load))
+    assert forked.default_jobs(parts) == jobs
+
+
 def test_no_fork_beside_other_threads() -> None:
     stop = threading.Event()
     t = threading.Thread(target=stop.wait)

@@ -51,7 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=0,
         help="processes for the loop modes on the simulated stage, each on its own fresh stage"
-        " as in turn (same results); default 0: one per mode up to the cores, 1: in turn",
+        " as in turn (same results); default 0: one per mode while cores are idle, 1: in turn",
     )
 
 
@@ -61,12 +61,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if not args.settle_s > 0:
         raise ValueError("--settle-s must be positive")
     if args.jobs < 0:
-        raise ValueError("--jobs must be 0 (one per loop mode, up to the cores) or more")
+        raise ValueError("--jobs must be 0 (one per loop mode on idle cores) or more")
     start = time.perf_counter()
     loops = _LOOPS[args.loop]
     with sessions(args) as factory:
         if factory is None:  # the simulator: a fresh stage per mode, so modes run apart
-            jobs = args.jobs if args.jobs else min(len(loops), forked.cores())
+            jobs = args.jobs if args.jobs else forked.default_jobs(len(loops))
             parts = [functools.partial(_one_mode, args, mode) for mode in loops]
             result = merge(forked.run_parts(parts, jobs))
         else:  # one stage for the whole experiment: its modes in turn
