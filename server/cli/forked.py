@@ -4,8 +4,8 @@ A CLI process spends ~0.2 s importing numpy and the simulator; a child forked fr
 starts with all of that loaded, so splitting a run's independent parts (Table III's open
 and closed loop, each on its own fresh stage) across the cores costs a fork, not a start.
 Each part computes exactly what it would in turn, so the results are those of the serial
-run; only the wall time changes (the CPU time is the same plus the fork). Results come
-back pickled through a pipe.
+run; only the wall time changes (the CPU time is the same plus the fork, ~10 % measured,
+so by default only idle cores are used). Results come back pickled through a pipe.
 """
 
 from __future__ import annotations
