@@ -12,7 +12,7 @@ from server.cli import forked
 from server.cli.experiments import help_for
 from server.cli.stage_session import add_stage_arguments, sessions
 from sim import paper
-from sim.controller import LoopMode
+from sim.controller import ControllerConfig, LoopMode
 from sim.experiments.random_points import (
     DEFAULT_SETTLE_S,
     RandomPointsResult,
@@ -67,7 +67,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     with sessions(args) as factory:
         if factory is None:  # the simulator: a fresh stage per mode, so modes run apart
             jobs = args.jobs if args.jobs else forked.default_jobs(len(loops))
-            parts = [functools.partial(_one_mode, args, mode) for mode in loops]
+            config = ControllerConfig()  # once: validating one costs ~4 ms
+            parts = [functools.partial(_one_mode, args, mode, config) for mode in loops]
             result = merge(forked.run_parts(parts, jobs))
         else:  # one stage for the whole experiment: its modes in turn
             result = random_points(args.n, args.seed, loops, settle_s=args.settle_s,
@@ -83,8 +84,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
-def _one_mode(args: argparse.Namespace, mode: LoopMode) -> RandomPointsResult:
-    return random_points(args.n, args.seed, (mode,), settle_s=args.settle_s)
+def _one_mode(
+    args: argparse.Namespace, mode: LoopMode, config: ControllerConfig
+) -> RandomPointsResult:
+    return random_points(args.n, args.seed, (mode,), config=config, settle_s=args.settle_s)
 
 
 def _points_table(mode: str, loop: dict[str, Any]) -> list[str]:
