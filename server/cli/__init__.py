@@ -14,7 +14,7 @@ import logging
 import os
 import sys
 from collections.abc import Sequence
-from typing import Protocol, cast
+from typing import NoReturn, Protocol, cast
 
 COMMAND_MODULES: tuple[str, ...] = (
     "server.cli.experiment",
@@ -90,5 +90,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     return command.main(args)
 
 
+def exit_process(code: int) -> NoReturn:
+    """End a CLI process that has done its work, without the interpreter's teardown: freeing
+    every module and object the OS frees at once costs a short run ~30 ms of CPU (~10 % of
+    a 200-point random-points). The exit handlers still run (``atexit``: logging's flush,
+    temporary files) and stdio is flushed; with other threads alive, or a stdout that
+    cannot be flushed (a closed pipe), the ordinary ``sys.exit``. For a process's entry
+    only (``python -m server.cli``): a caller of ``main`` keeps its interpreter."""
+    import atexit
+    import threading
+
+    if threading.active_count() == 1:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        except (OSError, ValueError):  # let the interpreter report it as it would
+            sys.exit(code)
+        atexit._run_exitfuncs()
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        except (OSError, ValueError):
+            sys.exit(code)
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

@@ -89,3 +89,40 @@ def test_numpy_starts_with_one_blas_thread() -> None:
 def test_a_blas_thread_count_the_user_set_is_kept() -> None:
     plain = "import os, numpy; print(len(os.listdir('/proc/self/task')))"
     assert _threads(_THREADS_AFTER_MAIN, "2") == ["2", *_threads(plain, "2")]
+
+
+def _run_code(code: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+
+
+def test_exit_process_runs_exit_handlers_and_flushes() -> None:
+    done = _run_code(
+        "import atexit; from server.cli import exit_process\n"
+        "atexit.register(lambda: print('handler', flush=False))\n"
+        "print('output', end=' ')\n"
+        "exit_process(3)\n"
+        "print('never')"
+    )
+    assert (done.returncode, done.stdout.split()) == (3, ["output", "handler"])
+
+
+def test_exit_process_waits_for_other_threads() -> None:
+    done = _run_code(
+        "import threading, time; from server.cli import exit_process\n"
+        "threading.Thread(target=lambda: (time.sleep(0.2), print('joined'))).start()\n"
+        "exit_process(0)"
+    )  # os._exit would end the thread before it prints; sys.exit joins it
+    assert (done.returncode, done.stdout.split()) == (0, ["joined"])
+
+
+def test_a_cli_process_exits_with_the_commands_code() -> None:
+    ok = subprocess.run([sys.executable, "-m", "server.cli", "experiment", "table1", "--json"],
+                        capture_output=True, text=True)  # fmt: skip
+    assert ok.returncode == 0
+    assert len(json.loads(ok.stdout)["rows"]) > 0  # the whole document, flushed
+    bad = subprocess.run(
+        [sys.executable, "-m", "server.cli", "experiment", "random-points", "--n", "0"],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert bad.returncode == 2
+    assert "--n must be at least 1" in bad.stderr
