@@ -13,23 +13,19 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, NamedTuple, Protocol
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import numpy as np
-from numpy.typing import ArrayLike
 
-from sim.calibration import (
-    Calibration,
-    DesignName,
-    calibrate,
-    holdout_points,
-    random_design,
-    sweep_design,
-)
-from sim.controller import LoopMode
-from sim.models import ModelKind
 from sim.types import FloatArray, Pose
-from sim.workspace import StrokeRange
+
+if TYPE_CHECKING:  # sim.calibration is imported by the protocols that fit: Tables II/III
+    from numpy.typing import ArrayLike  # and the step response do not load it (~5 ms)
+
+    from sim.calibration import Calibration, DesignName
+    from sim.controller import LoopMode
+    from sim.models import ModelKind
+    from sim.workspace import StrokeRange
 
 Triple = tuple[float, float, float]
 READING_PERIOD_S = 0.001  # the DS1104 sampling the probes
@@ -104,12 +100,20 @@ def _quiet(series: str, idx: int, n: int, record: dict[str, Any]) -> None:
 
 
 def pose_dict(p: Sequence[float] | FloatArray | None) -> dict[str, float] | None:
-    fields = ("x_um", "y_um", "gamma_urad")
-    return None if p is None else dict(zip(fields, (float(v) for v in p), strict=True))
+    if p is None:
+        return None
+    if len(p) != 3:
+        raise ValueError(f"a pose has 3 values, got {len(p)}")
+    return {"x_um": float(p[0]), "y_um": float(p[1]), "gamma_urad": float(p[2])}
 
 
 def _abs_error(a: Pose | None, b: Pose) -> dict[str, float] | None:
-    return None if a is None else pose_dict(np.abs(np.subtract(a, b)))
+    """|a − b| per DOF in plain floats: the same IEEE values as numpy's, without its
+    per-call cost on three numbers (Tables II/III make one per point)."""
+    if a is None:
+        return None
+    return {"x_um": abs(float(a[0]) - float(b[0])), "y_um": abs(float(a[1]) - float(b[1])),
+            "gamma_urad": abs(float(a[2]) - float(b[2]))}  # fmt: skip
 
 
 # --- Tables II/III -----------------------------------------------------------------
@@ -224,6 +228,8 @@ def design_targets(
     repeats: int = 2,
 ) -> FloatArray:
     """The targets of ``design``: "sweeps" (Figure 5, up and down) or "random" (LHS)."""
+    from sim.calibration import random_design, sweep_design
+
     if design == "sweeps":
         return sweep_design(stroke, step_um, repeats)
     if design == "random":
@@ -257,6 +263,8 @@ def run_calibration(
 ) -> Calibration:
     """Visit the design, then held-out points, on one stage; fit and validate held out
     (``sim.calibration.calibrate``: eq. 5 against the identified model)."""
+    from sim.calibration import calibrate, holdout_points
+
     design_seed, holdout_seed = calibration_seeds(s.seed)
     stroke = session.stroke
     targets = design_targets(s.design, stroke, design_seed, s.n_random, s.step_um, s.repeats)

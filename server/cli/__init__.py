@@ -1,9 +1,9 @@
 """The ``microstage`` command line: ``serve`` and ``experiment <name>``.
 
 Adding a command means adding a module: top-level commands are listed in
-``COMMAND_MODULES``; experiments are the modules of ``server.cli.experiments`` listed in
-``server.cli.experiments.EXPERIMENT_MODULES``. Each module provides the ``Command``
-protocol below.
+``COMMAND_MODULES``; experiments are the modules of ``server.cli.experiments`` registered,
+with their help texts, in ``server.cli.experiments.EXPERIMENTS`` (imported only when run).
+Each command module provides the ``Command`` protocol below.
 """
 
 from __future__ import annotations
@@ -11,9 +11,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
-from typing import Protocol, cast
+from typing import NoReturn, Protocol, cast
 
 COMMAND_MODULES: tuple[str, ...] = (
     "server.cli.experiment",
@@ -66,7 +67,20 @@ def build_parser(modules: Sequence[str] = COMMAND_MODULES) -> argparse.ArgumentP
     return parser
 
 
+# Read by OpenBLAS (numpy's BLAS) when numpy loads: its default pool of one thread per core
+# costs a CLI process ~0.1 s of CPU to start, for matrices of 3x3 to 6x6 that one thread
+# multiplies faster. A value the user set is kept.
+_BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _one_blas_thread() -> None:
+    """One BLAS thread unless the environment says otherwise; before numpy is imported."""
+    for var in _BLAS_THREAD_VARS:
+        os.environ.setdefault(var, "1")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    _one_blas_thread()  # before the command modules import numpy
     args = build_parser(_modules_for(argv)).parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,
@@ -76,5 +90,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     return command.main(args)
 
 
+def exit_process(code: int) -> NoReturn:
+    """End a CLI process that has done its work, without the interpreter's teardown: freeing
+    every module and object the OS frees at once costs a short run ~30 ms of CPU (~10 % of
+    a 200-point random-points). The exit handlers still run (``atexit``: logging's flush,
+    temporary files) and stdio is flushed; with other threads alive, or a stdout that
+    cannot be flushed (a closed pipe), the ordinary ``sys.exit``. For a process's entry
+    only (``python -m server.cli``): a caller of ``main`` keeps its interpreter."""
+    import atexit
+    import threading
+
+    if threading.active_count() == 1:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        except (OSError, ValueError):  # let the interpreter report it as it would
+            sys.exit(code)
+        atexit._run_exitfuncs()
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        except (OSError, ValueError):
+            sys.exit(code)
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

@@ -6,11 +6,12 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from server.cli.experiments import help_for
 from sim.experiments.bode import bode
 from sim.types import POSE_FIELDS
 
 NAME = "bode"
-HELP = "inner servo loop's frequency response (target → pose) with and without the notch"
+HELP = help_for(NAME)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
