@@ -8,11 +8,11 @@ so routes, the websocket fan-out and the 3D view never know which one they have.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, Literal, Protocol
+from typing import TYPE_CHECKING, Any, Literal, Protocol, runtime_checkable
 
 from server.calibrations import Version
 from server.snapshot import ClockName, StateSnapshot
-from server.stages import StageInfo
+from server.stages import ControllerRecord, FaultError, RecordingStage, StageInfo
 from sim.controller import LoopMode
 from sim.kinematics import StageKinematics
 from sim.types import FloatArray, Pose
@@ -100,3 +100,55 @@ class RunsApi(Protocol):
     def cancel(self, run_id: int, source: str) -> bool: ...
 
     def stop(self, timeout_s: float = 5.0) -> None: ...
+
+
+@runtime_checkable
+class ControllerRecords(Protocol):
+    """Moves that ask for the controller's own record of them, and those records.
+
+    ``StageLink`` provides it across the process boundary; ``LocalRecords`` on a loop in
+    this process (the stage process's ops, single-process consoles, tests)."""
+
+    def request_recorded_move(self, pose: Pose, source: str) -> int: ...
+
+    def controller_record(self, move_id: int) -> ControllerRecord | None: ...
+
+
+class LocalRecords:
+    """``ControllerRecords`` over a loop whose stage is a ``RecordingStage`` here."""
+
+    def __init__(self, loop: LoopApi, stage: RecordingStage) -> None:
+        self._loop = loop
+        self._stage = stage
+
+    def request_recorded_move(self, pose: Pose, source: str) -> int:
+        """Arm first, then queue the move: the tick that sends the move's command finds the
+        request waiting (at worst a tick earlier, whose command the record then starts at)."""
+        ticket = self._stage.arm_record()
+        try:
+            move_id = self._loop.request_move(pose, source)
+        except BaseException:
+            self._stage.cancel_record(ticket)
+            raise
+        self._stage.bind_record(ticket, move_id)
+        return move_id
+
+    def controller_record(self, move_id: int) -> ControllerRecord | None:
+        return self._stage.controller_record(move_id)
+
+
+def controller_records(loop: LoopApi) -> ControllerRecords:
+    """The loop's controller records; FaultError (409) when its stage keeps none (the
+    simulated stage: its console trace already holds everything it knows, at the loop rate)."""
+    info = loop.stage.info
+    if info.controller_record_hz <= 0:
+        raise FaultError(
+            f"the {info.kind} stage has no controller recorder of its own: a move's trace "
+            "(GET /api/moves/{move_id}/trace) is the console's record, at the loop rate"
+        )
+    if isinstance(loop, ControllerRecords):
+        return loop
+    stage = loop.stage
+    if not isinstance(stage, RecordingStage):
+        raise FaultError(f"the {info.kind} stage does not offer its controller's record here")
+    return LocalRecords(loop, stage)

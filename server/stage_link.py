@@ -26,7 +26,7 @@ from server.events import EventBus
 from server.loop_api import Axis
 from server.runs import RunParams
 from server.snapshot import ClockName, StateSnapshot
-from server.stages import NotConnectedError, StageInfo
+from server.stages import ControllerRecord, NotConnectedError, StageInfo
 from sim.controller import LoopMode
 from sim.kinematics import StageKinematics
 from sim.types import FloatArray, Pose
@@ -170,6 +170,13 @@ class StageLink:
     # --- calls ------------------------------------------------------------------------
 
     def call(self, op: str, reply_within_s: float = _CALL_TIMEOUT_S, **args: Any) -> Any:
+        result, blob = self._call(op, reply_within_s, **args)
+        if blob is not None:
+            return list(result["columns"]), blob
+        return result
+
+    def _call(self, op: str, reply_within_s: float, **args: Any) -> tuple[Any, FloatArray | None]:
+        """One op's result, and its binary part when it has one."""
         if self._down is not None:
             raise NotConnectedError(self._down)
         try:
@@ -190,9 +197,7 @@ class StageLink:
         self._pool.put(sock)
         if not reply.get("ok"):
             raise ipc.error_from_wire(reply.get("error", {}))
-        if blob is not None:
-            return list(reply["result"]["columns"]), blob
-        return reply.get("result")
+        return reply.get("result"), blob
 
     def snapshot(self) -> StateSnapshot:
         """The latest streamed state; raises NotConnectedError while the stage process is away."""
@@ -209,6 +214,25 @@ class StageLink:
 
     def request_move(self, pose: Pose, source: str) -> int:
         return int(self.call("move", pose=list(pose), source=source))
+
+    def request_recorded_move(self, pose: Pose, source: str) -> int:
+        """A move armed for the controller's own record (``server.loop_api.ControllerRecords``)."""
+        return int(self.call("move", pose=list(pose), source=source, controller_record=True))
+
+    def controller_record(self, move_id: int) -> ControllerRecord | None:
+        meta, blob = self._call("controller_record", _CALL_TIMEOUT_S, move_id=move_id)
+        if meta is None or blob is None:
+            return None
+
+        def num(v: float | None) -> float:
+            return math.nan if v is None else float(v)
+
+        return ControllerRecord(
+            state=meta["state"], rate_hz=num(meta["rate_hz"]), t0_s=num(meta["t0_s"]),
+            t0_uncertainty_s=num(meta["t0_uncertainty_s"]), names=tuple(meta["columns"]),
+            sources=tuple(meta["sources"]), values=blob, points=int(meta["points"]),
+            error=meta["error"],
+        )  # fmt: skip
 
     def request_jog(self, axis: Axis, step: float, source: str) -> tuple[Pose, int]:
         pose, move_id = self.call("jog", axis=axis, step=step, source=source)

@@ -22,10 +22,11 @@ from pathlib import Path
 from typing import Any
 
 from server import ipc
+from server.loop_api import controller_records
 from server.runs import RunParams
 from server.settings import Settings
 from server.stage_service import StageService
-from server.stages import StageError
+from server.stages import ControllerRecord, StageError
 from sim.types import FloatArray, Pose
 
 log = logging.getLogger(__name__)
@@ -47,7 +48,10 @@ class StageServer:
             "hello": lambda a: self.hello(),
             "process": lambda a: service.process_info(),
             "snapshot": lambda a: ipc.snapshot_to_wire(loop.snapshot()),
-            "move": lambda a: loop.request_move(Pose(*a["pose"]), a["source"]),
+            "move": self._move,
+            "controller_record": lambda a: _record_blob(
+                controller_records(loop).controller_record(int(a["move_id"]))
+            ),
             "jog": lambda a: loop.request_jog(a["axis"], float(a["step"]), a["source"]),
             "set_mode": lambda a: loop.set_mode(a["mode"], a["source"]),
             "reset": lambda a: loop.reset(a["source"]),
@@ -76,6 +80,13 @@ class StageServer:
             "calibration_revert": lambda a: loop.revert_calibration(a["version"], a["source"]),
             "kinematics": lambda a: loop.kinematics_model(),
         }
+
+    def _move(self, a: dict[str, Any]) -> int:
+        """A move; with ``controller_record``, armed for the controller's record first."""
+        loop, pose = self.service.loop, Pose(*a["pose"])
+        if a.get("controller_record"):
+            return controller_records(loop).request_recorded_move(pose, a["source"])
+        return loop.request_move(pose, a["source"])
 
     def hello(self) -> dict[str, Any]:
         """What the web process needs once: who this is, the stage, the kinematics."""
@@ -208,6 +219,22 @@ def _blob(named: tuple[list[str], FloatArray] | None) -> ipc.Blob | None:
         return None
     names, rows = named
     return ipc.Blob({"columns": names}, rows)
+
+
+def _record_blob(rec: ControllerRecord | None) -> ipc.Blob | None:
+    """A controller record as a binary reply: its rows, and the rest as JSON (NaN: null)."""
+    if rec is None:
+        return None
+
+    def finite(v: float) -> float | None:
+        return v if v == v and abs(v) != float("inf") else None
+
+    meta = {
+        "columns": list(rec.names), "state": rec.state, "rate_hz": finite(rec.rate_hz),
+        "t0_s": finite(rec.t0_s), "t0_uncertainty_s": finite(rec.t0_uncertainty_s),
+        "sources": list(rec.sources), "points": rec.points, "error": rec.error,
+    }  # fmt: skip
+    return ipc.Blob(meta, rec.values)
 
 
 def _plain(value: Any) -> Any:

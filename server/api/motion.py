@@ -24,7 +24,7 @@ from server.api.schemas import (
     PoseIn,
     StateOut,
 )
-from server.loop_api import LoopApi
+from server.loop_api import LoopApi, controller_records
 from sim.types import Pose
 
 router = APIRouter(prefix="/api", tags=["motion"])
@@ -54,9 +54,13 @@ async def _moved(loop: LoopApi, pose: Pose, move_id: int, wait: bool, timeout_s:
 
 @router.post("/move", response_model=MoveOut, responses={**_REFUSED, **_WAIT})
 async def move(body: MoveIn, loop: LoopDep, client: ClientDep) -> MoveOut:
-    """Absolute move of the setpoint; with ``wait``, answer once on target (408 on timeout)."""
+    """Absolute move of the setpoint; with ``wait``, answer once on target (408 on timeout).
+    With ``controller_record``, the controller records the move at its servo rate too."""
     pose = body.pose()
-    move_id = loop.request_move(pose, client)
+    if body.controller_record:
+        move_id = controller_records(loop).request_recorded_move(pose, client)
+    else:
+        move_id = loop.request_move(pose, client)
     return await _moved(loop, pose, move_id, body.wait, body.timeout_s)
 
 

@@ -13,7 +13,9 @@ from fastapi.responses import PlainTextResponse, Response
 from starlette.concurrency import run_in_threadpool
 
 from server.api.deps import LoopDep
+from server.loop_api import controller_records
 from server.recorder import COLUMNS
+from server.stages import ControllerRecord
 from sim.types import FloatArray
 
 router = APIRouter(prefix="/api", tags=["recorder"])
@@ -41,17 +43,49 @@ def _csv(names: list[str], rows: FloatArray) -> str:
 
 @router.get("/moves/{move_id}/trace", responses={404: {"description": "not in the last 60 s"}})
 async def move_trace(move_id: Annotated[int, Path(ge=1, le=2**62)], loop: LoopDep) -> Any:
-    """A move's recorded ticks, from its command to on target plus 20 ms (at most 2 s)."""
+    """A move's recorded ticks, from its command to on target plus 20 ms (at most 2 s).
+
+    A move that asked for ``controller_record`` also carries ``controller``: the
+    controller's own rows at its servo rate, ``complete`` false while they are still
+    being read (a chunk per tick after the move is on target plus 20 ms): ask again."""
     found = await run_in_threadpool(loop.move_trace, move_id)
     if found is None:
         raise HTTPException(404, f"move {move_id} is not in the recorder (the last 60 s)")
     names, rows = found
     settled = bool(len(rows)) and bool(np.nanmax(rows[:, names.index("on_target_bool")]) > 0.5)
-    return {
+    out: dict[str, Any] = {
         "move_id": move_id,
         "rate_hz": loop.rate_hz,
         "settled": settled,
         "columns": _columns(names, rows),
+    }
+    if loop.stage.info.controller_record_hz > 0:
+        record = await run_in_threadpool(controller_records(loop).controller_record, move_id)
+        if record is not None:
+            out["controller"] = await run_in_threadpool(_controller_block, record)
+    return out
+
+
+def _finite(v: float) -> float | None:
+    return v if math.isfinite(v) else None
+
+
+def _controller_block(rec: ControllerRecord) -> dict[str, Any]:
+    """The controller's own record: its rows so far, ``t_s`` on the console's clock."""
+    rows = rec.values
+    times = rec.times_s() if len(rows) else np.empty(0)
+    columns = {"t_s": times.tolist(), **_columns(list(rec.names), rows)}
+    return {
+        "state": rec.state,  # pending, armed (recording), reading, complete, failed, cancelled
+        "complete": rec.complete,
+        "error": rec.error,
+        "rate_hz": _finite(rec.rate_hz),
+        "points": rec.points,
+        "points_read": len(rows),
+        "t0_s": _finite(rec.t0_s),
+        "t0_uncertainty_s": _finite(rec.t0_uncertainty_s),
+        "sources": dict(zip(rec.names, rec.sources, strict=False)),
+        "columns": columns,
     }
 
 

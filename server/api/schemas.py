@@ -59,6 +59,11 @@ class MoveIn(PoseIn):
 
     wait: bool = False
     timeout_s: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 5.0
+    controller_record: bool = Field(
+        False,
+        description="also take the controller's own servo-rate record of this move (GCS: "
+        "DRR?), added to GET /api/moves/{move_id}/trace; 409 on a stage without one",
+    )
 
 
 class JogIn(_Strict):

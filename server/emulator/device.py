@@ -134,6 +134,7 @@ class EmulatedController:
             "TNR?": lambda a: [str(len(servo.recorder.tables))],
             "DRC?": self._drc_q,
             "DRR?": self._drr_q,
+            "DRL?": self._drl_q,
             "EMU?": lambda a: self.faults.describe(),
         }
 
@@ -280,6 +281,14 @@ class EmulatedController:
             cfg = rec.tables[int(t) - 1]
             out.append(f"{t}={cfg.source} {cfg.option}")
         return out
+
+    def _drl_q(self, args: list[str]) -> list[str]:
+        try:
+            return self.servo.recorder.recorded([int(a) for a in args])
+        except ValueError:
+            raise CommandError(1) from None
+        except RecorderError as exc:
+            raise CommandError(exc.code) from None
 
     def _drr_q(self, args: list[str]) -> list[str]:
         if len(args) < 3:

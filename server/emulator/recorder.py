@@ -4,7 +4,9 @@ Options (``DRC``): 1 commanded position, 2 actual (gauge) position, 3 position e
 7 piezo voltage, each of an axis ``1``-``3``. Triggers (``DRT``): 0 off (our power-on
 state, so an idle emulator spends no time recording), 1 on the next position-changing
 command, 2 on the next command, 4 at once; 1 and 2 fire once and then disarm. A start
-clears every table; recording stops when the tables are full.
+clears every table; recording stops when the tables are full. ``DRL?`` answers how many
+points are recorded so far (an E-727 command the console relies on to never ask ``DRR?``
+for points not yet recorded).
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ class DataRecorder:
         self.rate_cycles = 1
         self.running = False
         self.count = 0
+        self._cycles_left = 1
         self._data = np.zeros((0, N_TABLES))
 
     # ----- configuration (GCS commands) -----
@@ -79,6 +82,21 @@ class DataRecorder:
         self._data = np.zeros((CAPACITY, N_TABLES))
         self.count = 0
         self.running = True
+        self._cycles_left = self.rate_cycles
+
+    @property
+    def cycles_to_sample(self) -> int:
+        """Servo cycles until the next row is due (RTR cycles after the previous one)."""
+        return self._cycles_left
+
+    def tick(
+        self, cycles: int, targets_um: FloatArray, gauge_um: FloatArray, volts_v: FloatArray
+    ) -> None:
+        """``cycles`` servo cycles have passed (at most ``cycles_to_sample``): a row when due."""
+        self._cycles_left -= cycles
+        if self._cycles_left <= 0:
+            self._cycles_left = self.rate_cycles
+            self.sample(targets_um, gauge_um, volts_v)
 
     def on_command(self, moves: bool) -> None:
         """A command was executed; ``moves`` when it changed a target."""
@@ -103,7 +121,13 @@ class DataRecorder:
         if self.count >= CAPACITY:
             self.running = False
 
-    # ----- reading (DRR?) -----
+    # ----- reading (DRL?, DRR?) -----
+    def recorded(self, tables: list[int]) -> list[str]:
+        """The ``DRL?`` answer: points recorded so far, per table (all tables share it)."""
+        if any(not 1 <= t <= N_TABLES for t in tables):
+            raise RecorderError(57)
+        return [f"{t}={self.count}" for t in (tables or range(1, N_TABLES + 1))]
+
     def read(self, offset: int, n: int, tables: list[int]) -> list[str]:
         """The ``DRR?`` answer lines: header, then rows (offset from 1)."""
         if offset < 1 or n < 1:

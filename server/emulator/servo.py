@@ -3,9 +3,10 @@
 A thread wakes every ``chunk_s`` (1 ms) and advances the plant by the servo cycles that
 have passed on the monotonic clock (10 kHz sub-steps inside the plant's compiled kernel),
 so the controller's time is real time without a Python call per servo cycle. While the
-data recorder runs, the chunk is cut into pieces of ``RTR`` cycles with a sample after
-each. After a stall longer than ``max_catch_up_s`` the missed time is dropped (counted in
-``stats.dropped_s``) rather than replayed in a burst. Everything the command side touches
+data recorder runs, the chunk is cut at every ``RTR``-th cycle since the recording began,
+with a sample there (the phase carries over from chunk to chunk). After a stall longer
+than ``max_catch_up_s`` the missed time is dropped (counted in ``stats.dropped_s``)
+rather than replayed in a burst. Everything the command side touches
 is guarded by ``lock``, which the servo holds only while it advances.
 """
 
@@ -106,11 +107,13 @@ class Servo:
         targets = self.targets.tolist()
         left = cycles
         while left > 0:
-            n = min(left, rec.rate_cycles) if rec.running else left
+            # A sample every RTR cycles of the recording, not at each chunk's end: the
+            # phase carries over, so rows are SAMPLE_TIME apart whatever the chunk size.
+            n = min(left, rec.cycles_to_sample) if rec.running else left
             self.plant.advance(targets, n * period)
             left -= n
             if rec.running:
-                rec.sample(self.targets, self.plant.gauge, self.plant.volts)
+                rec.tick(n, self.targets, self.plant.gauge, self.plant.volts)
         self.stats.cycles += cycles
         self._track_on_target()
 

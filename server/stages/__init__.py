@@ -15,9 +15,11 @@ from __future__ import annotations
 import importlib
 import pkgutil
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, ClassVar, Protocol, cast
+from typing import TYPE_CHECKING, ClassVar, Literal, Protocol, cast, runtime_checkable
 
-from sim.types import Actuators, Pose
+import numpy as np
+
+from sim.types import Actuators, FloatArray, Pose
 from sim.workspace import StrokeRange, Violation
 
 if TYPE_CHECKING:
@@ -87,6 +89,7 @@ class StageInfo:
     has_truth: bool  # only a simulator knows the true pose
     identity: str = ""  # e.g. the controller's *IDN? answer
     description: str = ""
+    controller_record_hz: float = 0.0  # the device's own data recorder (GCS: DRR?); 0: none
 
 
 @dataclass(frozen=True)
@@ -138,6 +141,63 @@ class Stage(Protocol):
 
     def rearm(self) -> None:
         """Accept targets again after an emergency stop (the loop's reset)."""
+        ...
+
+
+RecordState = Literal["pending", "armed", "reading", "complete", "failed", "cancelled"]
+RECORD_BUSY: tuple[RecordState, ...] = ("pending", "armed", "reading")
+
+
+@dataclass(frozen=True)
+class ControllerRecord:
+    """The device's own record of one move (GCS: ``DRR?``), as far as it has been read.
+
+    Row ``k`` was sampled at ``t0_s + k / rate_hz`` on the clock of ``Readings.t_s`` (the
+    console recorder's), ``t0_s`` being the moment the move's command reached the device,
+    known to within ``t0_uncertainty_s`` (half the round trip that carried it)."""
+
+    state: RecordState
+    rate_hz: float  # from the device's own sample time (DRR?'s SAMPLE_TIME), nan until read
+    t0_s: float
+    t0_uncertainty_s: float
+    names: tuple[str, ...]  # unit-suffixed columns: gauge_1_um, voltage_1_v, commanded_1_um
+    sources: tuple[str, ...]  # what the device calls each column (DRR?'s NAME0, NAME1, ...)
+    values: FloatArray  # (points read, len(names))
+    points: int  # the record's length once known (on target plus a margin), else 0
+    error: str | None = None
+
+    @property
+    def complete(self) -> bool:
+        return self.state == "complete"
+
+    def times_s(self) -> FloatArray:
+        """``t_s`` of each row read, on the console recorder's clock."""
+        return self.t0_s + np.arange(len(self.values)) / self.rate_hz
+
+
+@runtime_checkable
+class RecordingStage(Protocol):
+    """An optional capability: the device records a move at its servo rate by itself.
+
+    Every method is thread-safe; requests reach the loop thread's ``exchange`` through a
+    queue, which arms the recorder in the tick that carries the move's command and reads
+    the record back in bounded chunks, one per tick, inside that tick's one transaction.
+    """
+
+    def arm_record(self) -> int:
+        """Ask for the next move's record; a ticket. FaultError while another is in progress."""
+        ...
+
+    def bind_record(self, ticket: int, move_id: int) -> None:
+        """Name the record by the move whose command it follows."""
+        ...
+
+    def cancel_record(self, ticket: int) -> None:
+        """The move was refused: arm nothing, or read nothing of what was armed."""
+        ...
+
+    def controller_record(self, move_id: int) -> ControllerRecord | None:
+        """The move's record as read so far; None if it asked for none (or long ago)."""
         ...
 
 

@@ -12,22 +12,39 @@ The emergency stop (#24) goes out on the link at once from any thread: it needs 
 link's send lock, which a thread blocked on an answer does not hold. It latches: no ``MOV``
 is sent until ``rearm()``, and the latch and the tick's write are ordered under that lock,
 so a target computed before the stop can never reach the controller after it.
+
+A move may ask for the controller's own record of it (``RecordingStage``): requests from
+other threads wait in a queue that ``exchange`` reads. The recorder is armed by lines put
+before the move's ``MOV`` in its tick, and read back by one bounded ``DRR?`` chunk (and a
+``DRL?``) after each later tick's queries, in the same single transaction
+(``server.gcs.recording``).
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import queue
 import statistics
+import threading
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from server.gcs import Connection, Controller, ControllerError, GCSError, parse_address
+from server.gcs import (
+    AnswerTimeoutError,
+    Connection,
+    Controller,
+    ControllerError,
+    GCSError,
+    parse_address,
+    recording,
+)
 from server.gcs import controller as q
 from server.gcs.errors import error_text
-from server.gcs.framing import encode_command
+from server.gcs.framing import encode_command, parse_int
 from server.stages import (
+    ControllerRecord,
     DeviceError,
     FaultError,
     NotConnectedError,
@@ -52,6 +69,7 @@ RATES_HZ = (2000.0, 1000.0, 500.0, 250.0, 200.0, 100.0, 50.0, 20.0, 10.0)
 PROBES_FOR_RATE = 50  # tick transactions timed at connect
 WARM_UP_TICKS = 10  # and the ones before them, not timed
 FROZEN_TICKS = 500  # identical probe readings in a row that mean a frozen input
+RECORDS_KEPT = 8  # finished controller records kept for their trace
 _SAME_UM = 1e-9
 
 
@@ -87,6 +105,7 @@ class GCSStage:
         probe_channels: tuple[str, ...] = ("4", "5", "6"),
         timeout_s: float = 2.0,
         frozen_ticks: int = FROZEN_TICKS,
+        record_settings: recording.Settings | None = None,
     ) -> None:
         if len(probe_channels) != 3:
             raise ValueError(f"need three probe channels, got {probe_channels}")
@@ -114,10 +133,18 @@ class GCSStage:
         self._same = [0, 0, 0]
         self._last_probe: tuple[float, float, float] | None = None
         self._make_queries()
+        # The controller's own recorder (RecordingStage): tables learnt at connect.
+        self.record_settings = record_settings or recording.Settings()
+        self._tables: tuple[recording.Table, ...] = ()
+        self._record_requests: queue.SimpleQueue[recording.Recording] = queue.SimpleQueue()
+        self._records_lock = threading.Lock()
+        self._records: dict[int, recording.Recording] = {}  # by ticket, oldest first
+        self._record: recording.Recording | None = None  # the loop thread's, being taken
 
     # ----- the Stage protocol -----
     def connect(self) -> Readings:
         """Open the link, learn the controller, time its round trip; the first readings."""
+        self._fail_records("the link to the controller was re-established: record lost")
         try:
             self.link.connect()
             return self._learn()
@@ -132,23 +159,60 @@ class GCSStage:
         self.link.close()
 
     def exchange(self, targets_um: Actuators | None, dt_s: float) -> Readings:
-        """One transaction: MOV when the targets changed, then the readings (µm, V)."""
+        """One transaction: [recorder arm,] MOV when the targets changed, the readings
+        (µm, V), [ERR?,] [a chunk of the controller's record]."""
         move = None if targets_um is None else self._move_line(targets_um)
+        rec = self._current_record()
         sent: list[bytes] = []
+        layout = [0, 0, 0]  # answers of: the arm, ERR?, the record's reads
+        now_s = time.monotonic() - self._t0
 
         def build() -> tuple[list[bytes], int]:
             # Runs under the link's send lock: the stop latch cannot change in between.
             if move is not None and not self._stopped:
                 sent.append(move[0])
+            arm = rec.arm_lines(bool(sent)) if rec is not None else []
+            tail = rec.read_lines(now_s) if rec is not None else []
             check = bool(sent) or self._stop_error_due
-            lines = [*sent, *self._read_lines, *([ERR_LINE] if check else [])]
-            return lines, len(self._read_lines) + check
+            lines = [*arm, *sent, *self._read_lines, *([ERR_LINE] if check else []), *tail]
+            if rec is not None:
+                layout[:] = [rec.n_arm_answers, int(check), rec.n_read_answers]
+            else:
+                layout[:] = [0, int(check), 0]
+            return lines, sum(layout) + len(self._read_lines)
 
-        answers = self._transact(build)
-        readings, code = self._parse(answers)
+        t_send = time.monotonic()
+        try:
+            answers = self._transact(build)
+        except StageError as exc:
+            if rec is not None:
+                rec.fail(f"the tick carrying the record failed: {exc}")
+            raise
+        t_recv = time.monotonic()
+        n_arm, n_err, n_tail = layout
+        if rec is not None and n_arm:
+            try:
+                consumed = rec.took_arm(answers[:1], t_send - self._t0, t_recv - self._t0,
+                                        self._stop_error_due)  # fmt: skip
+            except GCSError as exc:
+                raise self._lost(exc) from exc
+            if consumed:  # the arm's ERR? read the error 10 of our own #24
+                self._stop_error_due = False
+                log.info("controller confirms the stop (error 10 after our #24)")
+        reads = answers[n_arm : n_arm + len(self._read_lines) + n_err]
+        readings, code = self._parse(reads)
         if sent and move is not None:
             self._last_sent = move[1]
-        return self._judge(readings, code, sent)
+        if rec is not None:
+            rec.took_readings(readings.t_s, all(readings.on_target))
+            if n_tail:
+                rec.took_reads(answers[len(answers) - n_tail :], readings.t_s)
+        try:
+            return self._judge(readings, code, sent)
+        except DeviceError as exc:
+            if rec is not None and n_arm:
+                rec.fail(f"the move's command was refused: {exc}")
+            raise
 
     def held_targets(self) -> Actuators:
         """``MOV?``: the targets the controller holds now."""
@@ -176,6 +240,84 @@ class GCSStage:
         self._stopped = False
         self._last_sent = None
 
+    # ----- the controller's own recorder (RecordingStage), from any thread -----
+    def arm_record(self) -> int:
+        """Ask for the next move's record (see ``server.stages.RecordingStage``)."""
+        if not self._tables:
+            raise FaultError(
+                "this controller offers no data recorder the console can read "
+                "(TNR?/DRL? unanswered at connect, or not connected yet)"
+            )
+        rec = recording.Recording(self._tables, self.info.servo_rate_hz, self.record_settings)
+        with self._records_lock:
+            busy = next((r for r in self._records.values() if r.busy), None)
+            if busy is not None:
+                raise FaultError(
+                    f"the controller's recorder is busy with move {busy.move_id}'s record "
+                    f"({busy.state}, {busy.read} of {busy.points or '?'} points read): "
+                    "ask again once it is complete"
+                )
+            self._records[rec.ticket] = rec
+            for old in list(self._records)[:-RECORDS_KEPT]:
+                del self._records[old]
+        self._record_requests.put(rec)
+        return rec.ticket
+
+    def bind_record(self, ticket: int, move_id: int) -> None:
+        with self._records_lock:
+            self._records[ticket].move_id = move_id
+
+    def cancel_record(self, ticket: int) -> None:
+        with self._records_lock:
+            rec = self._records.pop(ticket, None)
+        if rec is not None:
+            rec.cancel()
+
+    def controller_record(self, move_id: int) -> ControllerRecord | None:
+        with self._records_lock:
+            rec = next((r for r in self._records.values() if r.move_id == move_id), None)
+        if rec is None:
+            return None
+        state, rate_hz, t0_s, t0_unc_s, sources, values, points, error = rec.view()
+        return ControllerRecord(
+            state=state,  # type: ignore[arg-type]
+            rate_hz=rate_hz,
+            t0_s=t0_s,
+            t0_uncertainty_s=t0_unc_s,
+            names=tuple(t.name for t in rec.tables),
+            sources=sources,
+            values=values,
+            points=points,
+            error=error,
+        )
+
+    def _current_record(self) -> recording.Recording | None:
+        """The record the loop thread is taking, or the next one asked for."""
+        rec = self._record
+        while rec is None or not rec.busy:
+            try:
+                rec = self._record_requests.get_nowait()
+            except queue.Empty:
+                rec = None
+                break
+        self._record = rec
+        return rec
+
+    def _fail_records(self, why: str) -> None:
+        with self._records_lock:
+            for rec in self._records.values():
+                rec.fail(why)
+
+    def _recorder_tables(self) -> tuple[recording.Table, ...]:
+        """The tables to record, if the controller has a recorder that ``DRL?`` counts."""
+        try:
+            n_tables = parse_int(self.link.query(b"TNR?\n")[0], "TNR?")
+            self.link.query(encode_command("DRL?", [1]))
+        except (ControllerError, AnswerTimeoutError) as exc:
+            log.info("no usable data recorder (%s): moves get no controller record", exc)
+            return ()
+        return recording.plan_tables(self.axes, n_tables)
+
     # ----- connect -----
     def _learn(self) -> Readings:
         d = self.device
@@ -195,6 +337,7 @@ class GCSStage:
             d.set_servo(off)
         self._servo_on = (True, True, True)
         servo_rate_hz = 1.0 / d.servo_cycle_s(self.axes[0])
+        self._tables = self._recorder_tables()
         self._stop_error_due = False  # the stale error was just read; a latched stop stays
         self._make_queries()
         self._last_sent = _triple(d.ask(q.targets(self.axes)), self.axes)
@@ -216,6 +359,9 @@ class GCSStage:
             probe_channels=self.info.probe_channels,
             has_truth=False,
             identity=identity,
+            controller_record_hz=(
+                servo_rate_hz / self.record_settings.rate_cycles if self._tables else 0.0
+            ),
             description=(
                 f"PI GCS 2.0 controller at {self.link.host}:{self.link.port}, axes "
                 f"{','.join(self.axes)}, probes on {','.join(self.probe_channels)}; "
@@ -273,7 +419,7 @@ class GCSStage:
             raise self._lost(exc) from exc
 
     def _parse(self, answers: list[list[str]]) -> tuple[Readings, int]:
-        """Typed values of the tick's answers, and the ERR? code (0 when not asked)."""
+        """Typed values of the tick's four readings, and its ERR? code (0 when not asked)."""
         try:
             pos = self._q_pos.parse(answers[0])
             ont = self._q_ont.parse(answers[1])

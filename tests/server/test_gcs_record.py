@@ -1,0 +1,267 @@
+"""The controller's own recorder (DRR?) in a move's trace (issue 12), over real TCP against
+the emulator: armed in the move's tick, read back a bounded chunk per tick inside that
+tick's one round trip, its values those of the emulator's servo; a cut link fails the
+record at once; the simulated stage refuses the request; the whole console serves it."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from server.app import create_app
+from server.emulator import EmulatedController, EmulatorServer
+from server.emulator.recorder import DataRecorder
+from server.emulator.servo import Servo
+from server.gcs import recording
+from server.settings import Settings
+from server.stages import ControllerRecord, FaultError, NotConnectedError, RecordingStage
+from server.stages.gcs import GCSStage
+from sim.plant import SimulatedStage
+from sim.types import Actuators
+from tests.server.gcs_fixtures import running_emulator, wait_until
+
+TOLERANCE_UM = 0.02  # the emulator's on-target tolerance (0x07000900)
+
+
+def _stage(emu: EmulatorServer, **kw: Any) -> GCSStage:
+    stage = GCSStage("127.0.0.1", emu.port, timeout_s=1.0, **kw)
+    stage.connect()
+    return stage
+
+
+def _record_move(
+    stage: GCSStage, target: Actuators, move_id: int = 1, max_ticks: int = 5000
+) -> tuple[ControllerRecord, list[int], list[int]]:
+    """Arm, send ``target`` and tick until the record is complete; the record, the round
+    trips of each tick and the rows each tick's DRR? asked for."""
+    ticket = stage.arm_record()
+    stage.bind_record(ticket, move_id)
+    trips: list[int] = []
+    chunk_rows: list[int] = []
+    for _ in range(max_ticks):
+        before = stage.link.round_trips
+        read_before = _read(stage, move_id)
+        stage.exchange(target, 0.004)
+        trips.append(stage.link.round_trips - before)
+        chunk_rows.append(_read(stage, move_id) - read_before)
+        rec = stage.controller_record(move_id)
+        assert rec is not None
+        assert rec.state not in ("failed", "cancelled"), rec.error
+        if rec.complete:
+            return rec, trips, chunk_rows
+        time.sleep(0.002)  # a tick every few ms, as the loop at 250 Hz
+    raise AssertionError(f"record not complete after {max_ticks} ticks: {rec}")
+
+
+def _read(stage: GCSStage, move_id: int) -> int:
+    rec = stage.controller_record(move_id)
+    return 0 if rec is None else len(rec.values)
+
+
+def test_plan_records_whole_signals_while_the_tables_last() -> None:
+    axes = ("1", "2", "3")
+    names = [t.name for t in recording.plan_tables(axes, 8)]
+    assert names == [f"gauge_{k}_um" for k in (1, 2, 3)] + [f"voltage_{k}_v" for k in (1, 2, 3)]
+    full = recording.plan_tables(axes, 16)
+    assert [t.name for t in full][6:] == [f"commanded_{k}_um" for k in (1, 2, 3)]
+    firsts = [(t.number, t.axis, t.option) for t in full][::3]
+    assert firsts == [(1, "1", 2), (4, "1", 7), (7, "1", 1)]
+    assert recording.plan_tables(axes, 2) == ()
+
+
+def test_a_recorded_move_gets_servo_rate_columns_matching_the_emulator() -> None:
+    with running_emulator() as emu:
+        stage = _stage(emu)
+        assert isinstance(stage, RecordingStage)
+        assert stage.info.controller_record_hz == pytest.approx(10_000.0)
+        start = stage.exchange(None, 0.004).strain_um
+        target = Actuators(3.0, 5.0, 1.5)
+        rec, trips, chunk_rows = _record_move(stage, target)
+        device = emu.device
+        assert device.counts["DRT"] == 1
+        assert device.counts["DRR?"] > 3
+        # The rate and the spacing come from the DRR? header: SAMPLE_TIME = RTR x cycle.
+        assert rec.rate_hz == pytest.approx(1.0 / (device.servo.recorder.rate_cycles * 1e-4))
+        t = rec.times_s()
+        assert np.allclose(np.diff(t), 1e-4)
+        assert rec.names[:3] == ("gauge_1_um", "gauge_2_um", "gauge_3_um")
+        assert rec.sources[0] == "Actual Position of axis 1"  # NAME0, parsed
+        assert len(rec.values) == rec.points
+        gauge = rec.values[:, :3]
+        # It starts at the move's command (the old position) and ends on target: the servo's.
+        assert np.allclose(gauge[0], start, atol=0.05)
+        assert np.allclose(gauge[-1], target, atol=TOLERANCE_UM)
+        assert np.abs(gauge[-20:] - np.asarray(target)).max() < TOLERANCE_UM
+        # The voltage at the end is the one the emulator's piezo holds now (it holds still).
+        volts = rec.values[-1, 3:6]
+        assert np.allclose(volts, device.plant.volts, atol=0.05)
+        # Long enough to cover the step (more than the settle window and the margin).
+        assert rec.points * 1e-4 > 0.02
+        # Every tick stayed one round trip, and no chunk exceeded its bound.
+        assert set(trips) == {1}
+        assert max(chunk_rows) <= stage.record_settings.chunk_points
+        stage.close()
+
+
+def test_the_record_starts_on_the_console_clock_at_the_moves_command() -> None:
+    with running_emulator() as emu:
+        stage = _stage(emu)
+        stage.exchange(None, 0.004)
+        ticket = stage.arm_record()
+        stage.bind_record(ticket, 7)
+        before = time.monotonic() - stage._t0
+        r = stage.exchange(Actuators(4.0, 4.0, 4.0), 0.004)  # the move's tick
+        rec = stage.controller_record(7)
+        assert rec is not None
+        assert rec.state == "armed"
+        # Between the tick's write and its readings, which share the console's clock.
+        assert before <= rec.t0_s - rec.t0_uncertainty_s <= rec.t0_s <= r.t_s
+        assert emu.device.servo.recorder.running  # the MOV fired trigger 1
+        stage.close()
+
+
+def test_arming_waits_for_a_mov_then_arms_at_once() -> None:
+    with running_emulator() as emu:
+        stage = _stage(emu)
+        here = stage.held_targets()
+        stage.exchange(here, 0.004)
+        stage.bind_record(stage.arm_record(), 3)
+        for _ in range(stage.record_settings.arm_within_ticks):
+            stage.exchange(here, 0.004)  # the move commands nothing new: no MOV
+        assert emu.device.counts["DRT"] == 0
+        stage.exchange(here, 0.004)
+        assert emu.device.counts["DRT"] == 1
+        assert emu.device.servo.recorder.running
+        stage.close()
+
+
+def test_one_record_at_a_time_and_a_cancelled_one_arms_nothing() -> None:
+    with running_emulator() as emu:
+        stage = _stage(emu)
+        ticket = stage.arm_record()
+        with pytest.raises(FaultError, match="busy"):
+            stage.arm_record()
+        stage.cancel_record(ticket)  # the move was refused
+        stage.exchange(Actuators(2.0, 2.0, 2.0), 0.004)
+        assert emu.device.counts["DRT"] == 0
+        stage.bind_record(stage.arm_record(), 2)  # free again
+        stage.close()
+
+
+def test_a_cut_link_during_the_read_fails_the_record_at_once() -> None:
+    with running_emulator() as emu:
+        stage = _stage(emu, record_settings=recording.Settings(chunk_points=8))
+        stage.bind_record(stage.arm_record(), 5)
+        target = Actuators(3.0, 3.0, 3.0)
+
+        def reading() -> bool:
+            stage.exchange(target, 0.004)
+            rec = stage.controller_record(5)
+            return rec is not None and rec.state == "reading" and len(rec.values) > 0
+
+        wait_until(reading, 5.0, "the record to be read")
+        emu.device.execute("EMU DISCONNECT 1")
+        t0 = time.monotonic()
+        with pytest.raises(NotConnectedError):
+            stage.exchange(target, 0.004)
+        took = time.monotonic() - t0
+        rec = stage.controller_record(5)
+        assert rec is not None
+        assert rec.state == "failed"
+        assert not rec.complete
+        assert rec.error is not None
+        assert "lost" in rec.error
+        assert 0 < len(rec.values) < rec.points  # what was read is kept
+        assert took < 0.5  # a clear error, not the 1 s answer timeout
+        stage.connect()  # a new record may be taken after reconnecting
+        stage.bind_record(stage.arm_record(), 6)
+        stage.close()
+
+
+def test_the_emulator_samples_every_rtr_cycles_whatever_its_chunks() -> None:
+    servo = Servo(SimulatedStage(seed=0))
+    rec: DataRecorder = servo.recorder
+    rec.set_rate(3)
+    rec.start()
+    with servo.lock:
+        for _ in range(9):
+            servo._advance(10)  # 90 cycles in chunks that are no multiple of RTR
+    assert rec.count == 30
+
+
+@contextmanager
+def _console(data_dir: Path, **kw: Any) -> Iterator[TestClient]:
+    settings = Settings(data_dir=data_dir, view3d=False, realtime=False, **kw)
+    with TestClient(create_app(settings)) as client:
+        yield client
+
+
+def test_the_simulated_stage_refuses_a_controller_record(tmp_path: Path) -> None:
+    with _console(tmp_path, clock="virtual") as client:
+        body = {"x_um": 0.0, "y_um": 0.0, "gamma_urad": -300.0, "controller_record": True}
+        reply = client.post("/api/move", json=body)
+        assert reply.status_code == 409, reply.text
+        assert "no controller recorder" in reply.json()["detail"]
+        assert client.get("/api/state").json()["move_id"] == 0  # and nothing moved
+
+
+@pytest.mark.slow
+def test_the_console_serves_the_record_in_the_moves_trace(tmp_path: Path) -> None:
+    with running_emulator() as emu, _console(
+        tmp_path, stage="gcs", gcs_address=f"127.0.0.1:{emu.port}", gcs_timeout_s=0.5,
+        loop_hz=250,
+    ) as client:  # fmt: skip
+        body = {"x_um": 2.0, "y_um": -1.0, "gamma_urad": -400.0, "wait": True, "timeout_s": 5}
+        reply = client.post("/api/move", json={**body, "controller_record": True})
+        assert reply.status_code == 200, reply.text
+        move_id = reply.json()["move_id"]
+        busy = client.post("/api/move", json={**body, "controller_record": True})
+        assert busy.status_code in (200, 409)  # 409 while the first is still being read
+
+        def trace() -> dict[str, Any]:
+            got = client.get(f"/api/moves/{move_id}/trace")
+            assert got.status_code == 200, got.text
+            body: dict[str, Any] = got.json()
+            return body
+
+        first = trace()["controller"]
+        assert first["state"] in ("armed", "reading", "complete")
+        wait_until(lambda: trace()["controller"]["complete"], 10.0, "the record to be read")
+        got = trace()
+        ctl, console = got["controller"], got["columns"]
+        assert ctl["rate_hz"] == pytest.approx(10_000.0)
+        assert ctl["error"] is None
+        cols = ctl["columns"]
+        assert set(cols) == {"t_s", *(f"gauge_{k}_um" for k in (1, 2, 3)),
+                             *(f"voltage_{k}_v" for k in (1, 2, 3))}  # fmt: skip
+        assert all(len(v) == ctl["points"] == ctl["points_read"] for v in cols.values())
+        # On the console's clock: it starts within a tick of the move's first row, and
+        # its gauge ends where the console's strain readings settled.
+        assert abs(cols["t_s"][0] - console["t_s"][0]) < 2 / 250
+        for k in (1, 2, 3):
+            assert cols[f"gauge_{k}_um"][-1] == pytest.approx(
+                console[f"strain_l{k}_um"][-1], abs=0.03
+            )
+        assert not any(math.isnan(v) for v in cols["gauge_1_um"])
+        assert "controller" not in client.get(f"/api/moves/{move_id - 1}/trace").json() or (
+            move_id == 1
+        )
+
+
+def test_the_emulator_answers_drl_with_the_points_recorded() -> None:
+    device = EmulatedController(seed=0)
+    assert device.execute("DRL? 1") == ["1=0"]
+    device.servo.recorder.start()
+    with device.servo.lock:
+        device.servo._advance(25)
+    assert device.execute("DRL? 1 2") == ["1=25", "2=25"]
+    assert device.execute("DRL? 9") is None
+    assert device.error == 57
