@@ -150,4 +150,5 @@ class DataRecorder:
             cfg = self.tables[t - 1]
             header.append(f"# NAME{k} = {OPTIONS[cfg.option]} of axis {cfg.source}")
         header.append("# END_HEADER")
-        return header + [" ".join(f"{v:.6e}" for v in r) for r in rows]
+        row = " ".join(["%.6e"] * len(tables))  # one format per row: this runs under the lock
+        return header + [row % tuple(r) for r in rows.tolist()]

@@ -38,6 +38,14 @@ def _header(lines: list[str]) -> tuple[dict[str, str], int]:
     raise ProtocolError("DRR?: no # END_HEADER")
 
 
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def parse_drr(lines: list[str], n_tables: int) -> RecordedData:
     """Parse a ``DRR?`` answer of ``n_tables`` columns, checked against its header."""
     header, start = _header(lines)
@@ -48,9 +56,11 @@ def parse_drr(lines: list[str], n_tables: int) -> RecordedData:
     rows = [line.split() for line in lines[start:] if line.strip()]
     if len(rows) != ndata or any(len(r) != dim for r in rows):
         raise ProtocolError(f"DRR?: header says {ndata} rows of {dim}, got {len(rows)}")
-    values = np.array(
-        [[parse_float(v, "DRR? value") for v in r] for r in rows], dtype=np.float64
-    ).reshape(ndata, dim)
+    try:  # numpy parses the text in C: a chunk is read inside a tick of the loop thread
+        values = np.array(rows, dtype=np.float64).reshape(ndata, dim)
+    except ValueError:
+        bad = next(v for r in rows for v in r if not _is_number(v))
+        raise ProtocolError(f"DRR? value: not a number: {bad!r}") from None
     names = tuple(header.get(f"NAME{i}", "") for i in range(dim))
     sample_time_s = parse_float(header.get("SAMPLE_TIME", "nan"), "DRR? SAMPLE_TIME")
     return RecordedData(header, values, sample_time_s, names)

@@ -6,6 +6,7 @@ record at once; the simulated stage refuses the request; the whole console serve
 from __future__ import annotations
 
 import math
+import tempfile
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -22,6 +23,9 @@ from server.emulator.recorder import DataRecorder
 from server.emulator.servo import Servo
 from server.gcs import recording
 from server.settings import Settings
+from server.stage_link import StageLink
+from server.stage_process import StageServer
+from server.stage_service import StageService
 from server.stages import ControllerRecord, FaultError, NotConnectedError, RecordingStage
 from server.stages.gcs import GCSStage
 from sim.plant import SimulatedStage
@@ -224,7 +228,9 @@ def test_the_console_serves_the_record_in_the_moves_trace(tmp_path: Path) -> Non
         assert reply.status_code == 200, reply.text
         move_id = reply.json()["move_id"]
         busy = client.post("/api/move", json={**body, "controller_record": True})
-        assert busy.status_code in (200, 409)  # 409 while the first is still being read
+        if busy.status_code != 200:  # the first is still being read: one at a time
+            assert busy.status_code == 409, busy.text
+            assert "busy" in busy.json()["detail"]
 
         def trace() -> dict[str, Any]:
             got = client.get(f"/api/moves/{move_id}/trace")
@@ -251,9 +257,6 @@ def test_the_console_serves_the_record_in_the_moves_trace(tmp_path: Path) -> Non
                 console[f"strain_l{k}_um"][-1], abs=0.03
             )
         assert not any(math.isnan(v) for v in cols["gauge_1_um"])
-        assert "controller" not in client.get(f"/api/moves/{move_id - 1}/trace").json() or (
-            move_id == 1
-        )
 
 
 def test_the_emulator_answers_drl_with_the_points_recorded() -> None:
@@ -265,3 +268,49 @@ def test_the_emulator_answers_drl_with_the_points_recorded() -> None:
     assert device.execute("DRL? 1 2") == ["1=25", "2=25"]
     assert device.execute("DRL? 9") is None
     assert device.error == 57
+
+
+@pytest.mark.slow
+def test_the_record_crosses_the_process_boundary(tmp_path: Path) -> None:
+    """The web side's StageLink asks the stage side's ops (here in one interpreter, over
+    the same Unix sockets ``microstage serve`` uses) to arm and to hand the record over."""
+    ipc_dir = Path(tempfile.mkdtemp(prefix="drr-"))  # short: a Unix socket path is limited
+    with running_emulator() as emu:
+        common: dict[str, Any] = {
+            "stage": "gcs", "gcs_address": f"127.0.0.1:{emu.port}", "gcs_timeout_s": 0.5,
+            "data_dir": tmp_path, "view3d": False, "realtime": False, "loop_hz": 250,
+        }  # fmt: skip
+        service = StageService(Settings(**common))
+        server = StageServer(service, ipc_dir)
+        server.start()
+        service.start()
+        try:
+            with TestClient(create_app(Settings(**common, ipc_dir=ipc_dir))) as client:
+                link = client.app.state.loop  # type: ignore[attr-defined]
+                assert isinstance(link, StageLink)
+                assert link.wait_ready(10.0)
+                body = {"x_um": -1.0, "y_um": 1.0, "gamma_urad": -350.0, "wait": True}
+                reply = client.post("/api/move", json={**body, "controller_record": True})
+                assert reply.status_code == 200, reply.text
+                move_id = reply.json()["move_id"]
+
+                def controller() -> dict[str, Any]:
+                    block: dict[str, Any] = client.get(f"/api/moves/{move_id}/trace").json()[
+                        "controller"
+                    ]
+                    return block
+
+                wait_until(lambda: controller()["complete"], 10.0, "the record over the link")
+                ctl = controller()
+                assert ctl["points_read"] == ctl["points"] > 100
+                assert ctl["sources"]["gauge_1_um"] == "Actual Position of axis 1"
+                direct = service.loop.stage.controller_record(move_id)  # type: ignore[attr-defined]
+                assert np.array_equal(direct.values[:, 0], ctl["columns"]["gauge_1_um"])
+                assert np.allclose(direct.times_s(), ctl["columns"]["t_s"])
+                plain = client.post("/api/move", json=body)  # no record asked: none given
+                assert plain.status_code == 200
+                trace = client.get(f"/api/moves/{plain.json()['move_id']}/trace").json()
+                assert "controller" not in trace
+        finally:
+            server.close()
+            service.stop()
