@@ -314,3 +314,20 @@ def test_the_record_crosses_the_process_boundary(tmp_path: Path) -> None:
         finally:
             server.close()
             service.stop()
+
+
+def test_a_recorder_that_stops_short_is_read_to_its_end_never_past_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """DRR? never asks beyond what DRL? confirmed (the controller would answer nothing and
+    the tick would wait out a timeout): a memory that fills before the move's end gives a
+    record cut where the recorder stopped."""
+    monkeypatch.setattr("server.emulator.recorder.CAPACITY", 150)  # 15 ms at 10 kHz
+    with running_emulator() as emu:
+        stage = _stage(emu, record_settings=recording.Settings(margin_s=0.1))
+        stage.exchange(None, 0.004)
+        rec, trips, _ = _record_move(stage, Actuators(6.0, 6.0, 6.0))
+        assert len(rec.values) == rec.points == 150
+        assert set(trips) == {1}
+        assert emu.device.error == 0  # no DRR? refused with 77
+        stage.close()
