@@ -44,6 +44,7 @@ TRIGGER_ON_MOVE = 1
 TRIGGER_AT_ONCE = 4
 STOPPED = 10
 ERR_LINE = b"ERR?\n"
+_ONT_LAG_TICKS = 3  # ticks after which an ONT? never false means a move within tolerance
 _STALLED_S = 0.25  # DRL? unchanged this long, everything read: the recorder memory is full
 
 
@@ -104,6 +105,8 @@ class Recording:
         self._chunks: list[FloatArray] = []
         self.read = 0  # rows read so far
         self._ticks_waited = 0
+        self._ticks_armed = 0  # ticks read since (and with) the arming one
+        self._left_target = False  # ONT? has been false on some axis since the command
         self._end_s: float | None = None  # on target plus the margin, or t0 + longest
         self._confirmed = 0  # points DRL? says are recorded
         self._confirmed_at_s = math.nan
@@ -207,11 +210,17 @@ class Recording:
         return consumed
 
     def took_readings(self, t_recv_s: float, on_target: bool) -> None:
-        """This tick's ``ONT?``: the first all-true after the arming tick ends the record."""
+        """This tick's ``ONT?``: all true ends the record (plus the margin), once the axes
+        have been seen off target since the command or ``_ONT_LAG_TICKS`` ticks have
+        passed; never the arming tick's own, which a controller may answer before its
+        servo has taken the new target."""
         if self.state != "armed" or self._end_s is not None:
             return
+        self._ticks_armed += 1
+        self._left_target = self._left_target or not on_target
         longest = self.t0_s + self.settings.longest_s
-        if on_target and t_recv_s > self.t0_s + self.t0_uncertainty_s:
+        counts = self._ticks_armed > 1 and (self._left_target or self._ticks_armed > _ONT_LAG_TICKS)
+        if on_target and counts:
             self._end_s = min(t_recv_s + self.settings.margin_s, longest)
         elif t_recv_s >= longest:
             self._end_s = longest

@@ -331,3 +331,27 @@ def test_a_recorder_that_stops_short_is_read_to_its_end_never_past_it(
         assert set(trips) == {1}
         assert emu.device.error == 0  # no DRR? refused with 77
         stage.close()
+
+
+def test_the_record_ends_on_target_only_after_the_command_took_effect() -> None:
+    """ONT? read in the arming tick, or true from the start, does not end the record at
+    once: a controller may answer it before its servo took the new target."""
+
+    def armed() -> recording.Recording:
+        rec = recording.Recording(recording.plan_tables(("1", "2", "3"), 8), 1e4,
+                                  recording.Settings(margin_s=0.02))  # fmt: skip
+        assert rec.arm_lines(with_move=True)[-1] == b"ERR?\n"
+        rec.took_arm([["0"]], 1.000, 1.002, stop_due=False)
+        assert rec.state == "armed"
+        return rec
+
+    def end_after(rec: recording.Recording, flags: list[bool]) -> int | None:
+        for k, flag in enumerate(flags):
+            rec.took_readings(1.002 + 0.004 * k, flag)
+            if rec.read_lines(10.0):  # past any end: reading starts once the end is known
+                return k
+        return None
+
+    assert end_after(armed(), [True, False, True]) == 2  # left the target, came back
+    assert end_after(armed(), [True, True, True, True, True]) == 3  # a step within tolerance
+    assert end_after(armed(), [False, False]) is None
