@@ -13,9 +13,9 @@ hands it the answers, so arming and reading never cost a transaction of their ow
 - The record's length: from that command to the first tick whose ``ONT?`` is true on all
   axes, plus a margin, at most ``longest_s`` (as the console recorder cuts a move).
 - Reading starts after that end: one ``DRR? offset n tables`` of at most ``chunk_points``
-  rows per tick, and ``DRL?`` (points recorded so far) with it. A ``DRR?`` never asks past
-  what ``DRL?`` has confirmed: a controller answers nothing to a read beyond its record,
-  which would cost the tick a whole timeout.
+  rows per tick, and ``DRL?`` (points recorded so far) with it, already during the margin.
+  A ``DRR?`` never asks past what ``DRL?`` has confirmed: a controller answers nothing to
+  a read beyond its record, which would cost the tick a whole timeout.
 """
 
 from __future__ import annotations
@@ -164,6 +164,11 @@ class Recording:
                 self.state = "reading"
                 self.points = self._points(self.expected_rate_hz)
             self._confirmed_at_s = now_s
+        if self.state == "armed" and self._end_s is not None:
+            # On target, waiting out the margin: learn the count, so the first reading
+            # tick already carries a chunk.
+            self._asked_count = True
+            return [encode_command("DRL?", [self.tables[0].number])]
         if self.state != "reading":
             return []
         lines: list[bytes] = []
