@@ -9,7 +9,8 @@ hands it the answers, so arming and reading never cost a transaction of their ow
   ``MOV`` itself start the record, at the servo cycle the target changed, however the
   controller interleaves parsing with its servo; trigger 4 (at once) would start at the
   ``DRT`` line instead, an unknown few cycles earlier. When no ``MOV`` goes out within a
-  few ticks (the move commanded no change, or a stop latched), it arms with trigger 4.
+  few ticks of the move's admission (it commanded no change, or a stop latched), it arms
+  with trigger 4.
 - The record's length: from that command to the first tick whose ``ONT?`` is true on all
   axes, plus a margin, at most ``longest_s`` (as the console recorder cuts a move).
 - Reading starts after that end: one ``DRR? offset n tables`` of at most ``chunk_points``
@@ -74,7 +75,8 @@ class Settings:
     """How a record is taken: rate, length, chunking, and how long arming may wait."""
 
     rate_cycles: int = 1  # RTR: a point every servo cycle
-    chunk_points: int = 64  # rows per DRR? (one per tick)
+    chunk_points: int = 64  # rows per DRR? at most (one per tick)
+    min_chunk_points: int = 8  # and at least, however slow the chunk ticks are
     margin_s: float = 0.02  # past on target, as the console recorder's move trace
     longest_s: float = 2.0
     arm_within_ticks: int = 5  # ticks a request waits for a MOV before it arms at once
@@ -86,9 +88,20 @@ _tickets = itertools.count(1)
 class Recording:
     """The state of one record; the loop thread drives it, any thread reads ``view()``."""
 
-    def __init__(self, tables: tuple[Table, ...], servo_rate_hz: float, settings: Settings) -> None:
+    def __init__(
+        self,
+        tables: tuple[Table, ...],
+        servo_rate_hz: float,
+        settings: Settings,
+        tick_budget_s: float = math.inf,
+    ) -> None:
         if not tables:
             raise ValueError("a recording needs at least one table")
+        # A tick carrying a chunk that takes longer than the budget halves the chunk; one
+        # under half of it doubles it again (up to chunk_points): what a tick adds stays
+        # within the loop's period on a controller whose DRR? speed nobody measured.
+        self.tick_budget_s = tick_budget_s
+        self.chunk = settings.chunk_points
         self.ticket = next(_tickets)
         self.tables = tables
         self.settings = settings
@@ -146,7 +159,8 @@ class Recording:
         self._arming = False
         if self.state != "pending":
             return []
-        self._ticks_waited += 1
+        if self.move_id is not None:  # counted from the move's admission, not the request's
+            self._ticks_waited += 1
         if not with_move and self._ticks_waited <= self.settings.arm_within_ticks:
             return []
         self._arming = True
@@ -172,7 +186,7 @@ class Recording:
         if self.state != "reading":
             return []
         lines: list[bytes] = []
-        n = min(self.settings.chunk_points, self._confirmed - self.read, self.points - self.read)
+        n = min(self.chunk, self._confirmed - self.read, self.points - self.read)
         if n > 0:
             tables = [t.number for t in self.tables]
             self._asked = (self.read + 1, n)
@@ -230,13 +244,14 @@ class Recording:
         elif t_recv_s >= longest:
             self._end_s = longest
 
-    def took_reads(self, answers: list[list[str]], now_s: float) -> None:
-        """The ``DRR?`` chunk and the ``DRL?`` count of this tick."""
+    def took_reads(self, answers: list[list[str]], now_s: float, tick_s: float) -> None:
+        """The ``DRR?`` chunk and the ``DRL?`` count of a tick whose round trip took ``tick_s``."""
         k = 0
         try:
             if self._asked is not None:
                 self._take_chunk(answers[k])
                 k += 1
+                self._adapt(tick_s)
             if self._asked_count:
                 key = str(self.tables[0].number)
                 count = parse_int(parse_keyed(answers[k], [key])[key], "DRL?")
@@ -255,6 +270,13 @@ class Recording:
         with self.lock:
             if self.state == "reading" and self.read >= self.points:
                 self.state = "complete"
+
+    def _adapt(self, tick_s: float) -> None:
+        s = self.settings
+        if tick_s > self.tick_budget_s:
+            self.chunk = max(s.min_chunk_points, self.chunk // 2)
+        elif tick_s < 0.5 * self.tick_budget_s:
+            self.chunk = min(s.chunk_points, 2 * self.chunk)
 
     def _take_chunk(self, answer: list[str]) -> None:
         assert self._asked is not None

@@ -70,6 +70,7 @@ PROBES_FOR_RATE = 50  # tick transactions timed at connect
 WARM_UP_TICKS = 10  # and the ones before them, not timed
 FROZEN_TICKS = 500  # identical probe readings in a row that mean a frozen input
 RECORDS_KEPT = 8  # finished controller records kept for their trace
+CHUNK_BUDGET = 0.5  # of the loop's period: the most a tick carrying a record chunk may take
 _SAME_UM = 1e-9
 
 
@@ -206,7 +207,7 @@ class GCSStage:
         if rec is not None:
             rec.took_readings(readings.t_s, all(readings.on_target))
             if n_tail:
-                rec.took_reads(answers[len(answers) - n_tail :], readings.t_s)
+                rec.took_reads(answers[len(answers) - n_tail :], readings.t_s, t_recv - t_send)
         try:
             return self._judge(readings, code, sent)
         except DeviceError as exc:
@@ -248,7 +249,12 @@ class GCSStage:
                 "this controller offers no data recorder the console can read "
                 "(TNR?/DRL? unanswered at connect, or not connected yet)"
             )
-        rec = recording.Recording(self._tables, self.info.servo_rate_hz, self.record_settings)
+        rec = recording.Recording(
+            self._tables,
+            self.info.servo_rate_hz,
+            self.record_settings,
+            tick_budget_s=CHUNK_BUDGET / self.info.max_rate_hz,
+        )
         with self._records_lock:
             busy = next((r for r in self._records.values() if r.busy), None)
             if busy is not None:

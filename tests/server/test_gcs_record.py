@@ -137,7 +137,11 @@ def test_arming_waits_for_a_mov_then_arms_at_once() -> None:
         stage = _stage(emu)
         here = stage.held_targets()
         stage.exchange(here, 0.004)
-        stage.bind_record(stage.arm_record(), 3)
+        ticket = stage.arm_record()
+        for _ in range(3 * stage.record_settings.arm_within_ticks):
+            stage.exchange(here, 0.004)  # the move is not admitted yet: its MOV may follow
+        assert emu.device.counts["DRT"] == 0
+        stage.bind_record(ticket, 3)
         for _ in range(stage.record_settings.arm_within_ticks):
             stage.exchange(here, 0.004)  # the move commands nothing new: no MOV
         assert emu.device.counts["DRT"] == 0
@@ -219,9 +223,10 @@ def test_the_simulated_stage_refuses_a_controller_record(tmp_path: Path) -> None
 
 @pytest.mark.slow
 def test_the_console_serves_the_record_in_the_moves_trace(tmp_path: Path) -> None:
+    # The default 2 s answer timeout: console, emulator (whose servo works harder while it
+    # records) and this test's polling share one interpreter on a shared machine.
     with running_emulator() as emu, _console(
-        tmp_path, stage="gcs", gcs_address=f"127.0.0.1:{emu.port}", gcs_timeout_s=0.5,
-        loop_hz=250,
+        tmp_path, stage="gcs", gcs_address=f"127.0.0.1:{emu.port}", loop_hz=250,
     ) as client:  # fmt: skip
         body = {"x_um": 2.0, "y_um": -1.0, "gamma_urad": -400.0, "wait": True, "timeout_s": 5}
         reply = client.post("/api/move", json={**body, "controller_record": True})
@@ -240,7 +245,18 @@ def test_the_console_serves_the_record_in_the_moves_trace(tmp_path: Path) -> Non
 
         first = trace()["controller"]
         assert first["state"] in ("armed", "reading", "complete")
-        wait_until(lambda: trace()["controller"]["complete"], 10.0, "the record to be read")
+
+        def read() -> bool:
+            time.sleep(0.05)  # each poll encodes the whole trace, in this interpreter
+            ctl = trace()["controller"]
+            assert ctl["state"] in ("armed", "reading", "complete"), ctl["error"]
+            return bool(ctl["complete"])
+
+        try:
+            wait_until(read, 10.0, "the record to be read")
+        except AssertionError:
+            ctl = trace()["controller"]
+            raise AssertionError({k: v for k, v in ctl.items() if k != "columns"}) from None
         got = trace()
         ctl, console = got["controller"], got["columns"]
         assert ctl["rate_hz"] == pytest.approx(10_000.0)
@@ -249,9 +265,12 @@ def test_the_console_serves_the_record_in_the_moves_trace(tmp_path: Path) -> Non
         assert set(cols) == {"t_s", *(f"gauge_{k}_um" for k in (1, 2, 3)),
                              *(f"voltage_{k}_v" for k in (1, 2, 3))}  # fmt: skip
         assert all(len(v) == ctl["points"] == ctl["points_read"] for v in cols.values())
-        # On the console's clock: it starts within a tick of the move's first row, and
-        # its gauge ends where the console's strain readings settled.
-        assert abs(cols["t_s"][0] - console["t_s"][0]) < 2 / 250
+        # On the console's clock: the move's first row was read when the round trip that
+        # carried its MOV came back, the record's first row half that trip earlier (a
+        # trip this interpreter's threads may stretch: the uncertainty says by how much).
+        # Its gauge ends where the console's strain readings settled.
+        unc = ctl["t0_uncertainty_s"]
+        assert 0 < cols["t_s"][0] < console["t_s"][0] <= cols["t_s"][0] + unc + 0.002
         for k in (1, 2, 3):
             assert cols[f"gauge_{k}_um"][-1] == pytest.approx(
                 console[f"strain_l{k}_um"][-1], abs=0.03
@@ -277,7 +296,7 @@ def test_the_record_crosses_the_process_boundary(tmp_path: Path) -> None:
     ipc_dir = Path(tempfile.mkdtemp(prefix="drr-"))  # short: a Unix socket path is limited
     with running_emulator() as emu:
         common: dict[str, Any] = {
-            "stage": "gcs", "gcs_address": f"127.0.0.1:{emu.port}", "gcs_timeout_s": 0.5,
+            "stage": "gcs", "gcs_address": f"127.0.0.1:{emu.port}",
             "data_dir": tmp_path, "view3d": False, "realtime": False, "loop_hz": 250,
         }  # fmt: skip
         service = StageService(Settings(**common))
@@ -295,6 +314,7 @@ def test_the_record_crosses_the_process_boundary(tmp_path: Path) -> None:
                 move_id = reply.json()["move_id"]
 
                 def controller() -> dict[str, Any]:
+                    time.sleep(0.05)
                     block: dict[str, Any] = client.get(f"/api/moves/{move_id}/trace").json()[
                         "controller"
                     ]
@@ -355,3 +375,30 @@ def test_the_record_ends_on_target_only_after_the_command_took_effect() -> None:
     assert end_after(armed(), [True, False, True]) == 2  # left the target, came back
     assert end_after(armed(), [True, True, True, True, True]) == 3  # a step within tolerance
     assert end_after(armed(), [False, False]) is None
+
+
+def _drr_answer(offset: int, n: int, dim: int) -> list[str]:
+    header = ["# VERSION = 1", f"# DIM = {dim}", "# SAMPLE_TIME = 1.000000e-04",
+              f"# NDATA = {n}", "# END_HEADER"]  # fmt: skip
+    return header + [" ".join(f"{offset + i}.0" for _ in range(dim)) for i in range(n)]
+
+
+def test_a_slow_chunk_tick_halves_the_chunk_and_a_fast_one_doubles_it_back() -> None:
+    tables = recording.plan_tables(("1", "2", "3"), 8)
+    rec = recording.Recording(tables, 1e4, recording.Settings(chunk_points=64),
+                              tick_budget_s=0.002)  # fmt: skip
+    rec.arm_lines(with_move=True)
+    rec.took_arm([["0"]], 0.0, 0.001, stop_due=False)
+    rec.took_readings(0.001, False)
+    rec.took_readings(0.005, True)  # on target: the record ends 20 ms later
+    assert rec.read_lines(0.01) == [b"DRL? 1\n"]  # the margin: only the count
+    rec.took_reads([["1=1000"]], 0.01, 0.001)
+    asked = []
+    for tick_s in (0.003, 0.003, 0.0005, 0.0005, 0.0005):
+        (drr, _drl) = rec.read_lines(1.0)
+        offset, n = (int(v) for v in drr.split()[1:3])
+        asked.append(n)
+        rec.took_reads([_drr_answer(offset, n, len(tables)), ["1=1000"]], 1.0, tick_s)
+    assert asked == [64, 32, 16, 32, 64]
+    assert rec.read == sum(asked)
+    assert rec.view()[5][64, 0] == 65.0  # rows in order: offset 65 is the 65th row
