@@ -130,7 +130,7 @@ class LocalRecords:
         except BaseException:
             self._stage.cancel_record(ticket)
             raise
-        self._stage.bind_record(ticket, move_id)
+        self._stage.bind_record(ticket, move_id, self._loop.check(pose).l_um)
         return move_id
 
     def controller_record(self, move_id: int) -> ControllerRecord | None:

@@ -12,7 +12,11 @@ hands it the answers, so arming and reading never cost a transaction of their ow
   few ticks of the move's admission (it commanded no change, or a stop latched), it arms
   with trigger 4.
 - The record's length: from that command to the first tick whose ``ONT?`` is true on all
-  axes, plus a margin, at most ``longest_s`` (as the console recorder cuts a move).
+  axes, plus a margin, at most ``longest_s`` (as the console recorder cuts a move). Only
+  ticks after the move's own targets went out count (the commanded targets within
+  ``REACHED_UM`` of the move's feed-forward ones): a record armed by an earlier ``MOV``
+  (a closed-loop correction in the tick before, a stalled request thread) still covers
+  the move.
 - Reading starts after that end: one ``DRR? offset n tables`` of at most ``chunk_points``
   rows per tick, and ``DRL?`` (points recorded so far) with it, already during the margin.
   A ``DRR?`` never asks past what ``DRL?`` has confirmed: a controller answers nothing to
@@ -45,6 +49,7 @@ TRIGGER_ON_MOVE = 1
 TRIGGER_AT_ONCE = 4
 STOPPED = 10
 ERR_LINE = b"ERR?\n"
+REACHED_UM = 1.0  # commanded targets this close to the move's: its command has gone out
 _ONT_LAG_TICKS = 3  # ticks after which an ONT? never false means a move within tolerance
 _STALLED_S = 0.25  # DRL? unchanged this long, everything read: the recorder memory is full
 
@@ -108,6 +113,7 @@ class Recording:
         self.expected_rate_hz = servo_rate_hz / settings.rate_cycles
         self.lock = threading.Lock()
         self.move_id: int | None = None
+        self.targets_um: tuple[float, float, float] | None = None  # the move's feed-forward
         self.state = "pending"
         self.error: str | None = None
         self.rate_hz = math.nan
@@ -228,13 +234,26 @@ class Recording:
             self.t0_uncertainty_s = 0.5 * (t_recv_s - t_send_s)
         return consumed
 
-    def took_readings(self, t_recv_s: float, on_target: bool) -> None:
+    def took_readings(
+        self,
+        t_recv_s: float,
+        on_target: bool,
+        commanded_um: tuple[float, float, float] | None = None,
+    ) -> None:
         """This tick's ``ONT?``: all true ends the record (plus the margin), once the axes
         have been seen off target since the command or ``_ONT_LAG_TICKS`` ticks have
         passed; never the arming tick's own, which a controller may answer before its
         servo has taken the new target."""
         if self.state != "armed" or self._end_s is not None:
             return
+        want = self.targets_um
+        if want is not None and (
+            commanded_um is None
+            or any(abs(c - w) > REACHED_UM for c, w in zip(commanded_um, want, strict=True))
+        ):
+            if t_recv_s >= self.t0_s + self.settings.longest_s:
+                self._end_s = self.t0_s + self.settings.longest_s
+            return  # the move's own command has not gone out yet
         self._ticks_armed += 1
         self._left_target = self._left_target or not on_target
         longest = self.t0_s + self.settings.longest_s

@@ -188,8 +188,11 @@ class RecordingStage(Protocol):
         """Ask for the next move's record; a ticket. FaultError while another is in progress."""
         ...
 
-    def bind_record(self, ticket: int, move_id: int) -> None:
-        """Name the record by the move whose command it follows."""
+    def bind_record(
+        self, ticket: int, move_id: int, targets_um: tuple[float, float, float] | None = None
+    ) -> None:
+        """Name the record by the move whose command it follows; with the move's
+        feed-forward targets (µm), the record ends on target only after they went out."""
         ...
 
     def cancel_record(self, ticket: int) -> None:

@@ -205,7 +205,7 @@ class GCSStage:
         if sent and move is not None:
             self._last_sent = move[1]
         if rec is not None:
-            rec.took_readings(readings.t_s, all(readings.on_target))
+            rec.took_readings(readings.t_s, all(readings.on_target), self._last_sent)
             if n_tail:
                 rec.took_reads(answers[len(answers) - n_tail :], readings.t_s, t_recv - t_send)
         try:
@@ -269,9 +269,13 @@ class GCSStage:
         self._record_requests.put(rec)
         return rec.ticket
 
-    def bind_record(self, ticket: int, move_id: int) -> None:
+    def bind_record(
+        self, ticket: int, move_id: int, targets_um: tuple[float, float, float] | None = None
+    ) -> None:
         with self._records_lock:
-            self._records[ticket].move_id = move_id
+            rec = self._records[ticket]
+            rec.targets_um = targets_um
+            rec.move_id = move_id  # last: the loop thread reads it without the lock
 
     def cancel_record(self, ticket: int) -> None:
         with self._records_lock:

@@ -265,12 +265,13 @@ def test_the_console_serves_the_record_in_the_moves_trace(tmp_path: Path) -> Non
         assert set(cols) == {"t_s", *(f"gauge_{k}_um" for k in (1, 2, 3)),
                              *(f"voltage_{k}_v" for k in (1, 2, 3))}  # fmt: skip
         assert all(len(v) == ctl["points"] == ctl["points_read"] for v in cols.values())
-        # On the console's clock: the move's first row was read when the round trip that
-        # carried its MOV came back, the record's first row half that trip earlier (a
-        # trip this interpreter's threads may stretch: the uncertainty says by how much).
-        # Its gauge ends where the console's strain readings settled.
-        unc = ctl["t0_uncertainty_s"]
-        assert 0 < cols["t_s"][0] < console["t_s"][0] <= cols["t_s"][0] + unc + 0.002
+        # On the console's clock: the record starts with the MOV that armed it (the move's
+        # own, whose answer the move's first row is; or one a tick or a stall earlier),
+        # and runs past the move's first row to its end. Its gauge ends where the
+        # console's strain readings settled.
+        t = cols["t_s"]
+        assert 0 < t[0] <= console["t_s"][0] < t[-1]
+        assert ctl["t0_uncertainty_s"] < 0.5
         for k in (1, 2, 3):
             assert cols[f"gauge_{k}_um"][-1] == pytest.approx(
                 console[f"strain_l{k}_um"][-1], abs=0.03
@@ -375,6 +376,16 @@ def test_the_record_ends_on_target_only_after_the_command_took_effect() -> None:
     assert end_after(armed(), [True, False, True]) == 2  # left the target, came back
     assert end_after(armed(), [True, True, True, True, True]) == 3  # a step within tolerance
     assert end_after(armed(), [False, False]) is None
+    # Armed by an earlier MOV (the tick before the move's own): on target there does not
+    # end it; only once the move's targets have gone out does ONT? count.
+    early = armed()
+    early.targets_um = (5.0, 5.0, 5.0)
+    for k in range(6):
+        early.took_readings(1.002 + 0.004 * k, True, (1.0, 1.0, 1.0))
+    assert not early.read_lines(10.0)
+    early.took_readings(1.03, False, (5.0, 5.0, 5.1))  # the move's command, corrected
+    early.took_readings(1.04, True, (5.0, 5.0, 5.1))
+    assert early.read_lines(10.0)
 
 
 def _drr_answer(offset: int, n: int, dim: int) -> list[str]:
