@@ -3,9 +3,10 @@ figures. The emulator runs in its own process (``microstage emulate``), over loo
 
 1. the tick's round trip back to back: a plain reading tick, and one that also carries a
    ``DRR?`` chunk of N points (and ``DRL?``), for several N: p50/p99, round trips per tick;
-2. a recorded step paced at ``--loop-hz`` (the rate the loop runs at on a GCS link), with
-   the default settings: the record's points, the points per second read, the ticks it
-   took and the time from on target (all ``ONT?``) to the record complete;
+2. a recorded step paced at ``--loop-hz`` (default: the stage's ``max_rate_hz``, the rate
+   the console's loop runs at on that link), with the default settings (the chunk adapts
+   to the tick): the record's points, the points per second read, the ticks it took and
+   the time from on target (all ``ONT?``) to the record complete;
 3. the same with a long record (``--long-margin-s`` past on target), for the read rate.
 
     .venv/bin/python bench/bench_gcs_record.py [--loop-hz 250] [--ticks 400]
@@ -14,6 +15,7 @@ figures. The emulator runs in its own process (``microstage emulate``), over loo
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import sys
 import time
@@ -55,6 +57,7 @@ def chunk_ticks(port: int, chunk: int, ticks: int) -> None:
     stage.exchange(B, 0.0)
     rec = stage._record
     assert rec is not None
+    rec.tick_budget_s = math.inf  # a fixed chunk: this measures what N rows cost
     plain, carrying = [], []
     t_end = time.monotonic() + 3.5
     while time.monotonic() < t_end or len(carrying) < ticks:
@@ -77,6 +80,7 @@ def chunk_ticks(port: int, chunk: int, ticks: int) -> None:
 def paced(port: int, loop_hz: float, settings: recording.Settings, label: str) -> None:
     """A recorded step A -> B with ticks on fixed deadlines at ``loop_hz``."""
     stage = connected(GCSStage("127.0.0.1", port, record_settings=settings))
+    loop_hz = loop_hz or stage.info.max_rate_hz  # the rate the console's loop would run at
     stage.exchange(A, 0.0)
     time.sleep(0.1)  # settled at A
     stage.bind_record(stage.arm_record(), 1)
@@ -109,7 +113,8 @@ def paced(port: int, loop_hz: float, settings: recording.Settings, label: str) -
     assert t_on is not None
     assert t_read is not None
     trips = (stage.link.round_trips - trips0) / ticks
-    print(f"  {label}: {rec.points} points at {rec.rate_hz:.0f} Hz "
+    print(f"  {label}, paced at {loop_hz:g} Hz (max_rate_hz {stage.info.max_rate_hz:g}):")
+    print(f"    {rec.points} points at {rec.rate_hz:.0f} Hz "
           f"({rec.points / rec.rate_hz * 1e3:.1f} ms of record)")  # fmt: skip
     print(
         f"    read in {read_ticks + 1} ticks, {(t_done - t_read) * 1e3:.1f} ms: "
@@ -126,7 +131,7 @@ def paced(port: int, loop_hz: float, settings: recording.Settings, label: str) -
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--loop-hz", type=float, default=250.0)
+    parser.add_argument("--loop-hz", type=float, default=0.0, help="0: the stage's max_rate_hz")
     parser.add_argument("--ticks", type=int, default=400)
     parser.add_argument("--long-margin-s", type=float, default=0.5)
     args = parser.parse_args()
@@ -136,7 +141,7 @@ def main() -> None:
         print("1. tick round trip, back to back, with and without a DRR? chunk")
         for chunk in (16, 64, 256):
             chunk_ticks(port, chunk, args.ticks)
-        print(f"2. a recorded step paced at {args.loop_hz:g} Hz")
+        print("2. a recorded step, ticks paced on fixed deadlines")
         paced(port, args.loop_hz, recording.Settings(), "default (chunks of 64, margin 20 ms)")
         for chunk in (64, 256):
             settings = recording.Settings(chunk_points=chunk, margin_s=args.long_margin_s)

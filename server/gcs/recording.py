@@ -103,8 +103,8 @@ class Recording:
         if not tables:
             raise ValueError("a recording needs at least one table")
         # A tick carrying a chunk that takes longer than the budget halves the chunk; one
-        # under half of it doubles it again (up to chunk_points): what a tick adds stays
-        # within the loop's period on a controller whose DRR? speed nobody measured.
+        # under half of it doubles it again (up to chunk_points): a tick with a chunk
+        # stays within the loop's period on a controller whose DRR? speed nobody measured.
         self.tick_budget_s = tick_budget_s
         self.chunk = settings.chunk_points
         self.ticket = next(_tickets)

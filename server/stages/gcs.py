@@ -70,7 +70,7 @@ PROBES_FOR_RATE = 50  # tick transactions timed at connect
 WARM_UP_TICKS = 10  # and the ones before them, not timed
 FROZEN_TICKS = 500  # identical probe readings in a row that mean a frozen input
 RECORDS_KEPT = 8  # finished controller records kept for their trace
-CHUNK_BUDGET = 0.5  # of the loop's period: the most a tick carrying a record chunk may take
+CHUNK_BUDGET = 0.75  # of the loop's period: the most a tick carrying a record chunk may take
 _SAME_UM = 1e-9
 
 
