@@ -85,14 +85,35 @@ def _pose(x_um: float, y_um: float, gamma_urad: float) -> dict[str, float]:
 
 
 def move(
-    x_um: float, y_um: float, gamma_urad: float, wait: bool, timeout_s: float
+    x_um: float,
+    y_um: float,
+    gamma_urad: float,
+    wait: bool,
+    timeout_s: float,
+    controller_record: bool = False,
 ) -> Call[MoveResult]:
     _finite(timeout_s=timeout_s)
     if not 0 < timeout_s <= _MAX_WAIT_S:
         raise ValueError(f"timeout_s must be in (0, {_MAX_WAIT_S:g}] s, got {timeout_s!r}")
-    body = {**_pose(x_um, y_um, gamma_urad), "wait": bool(wait), "timeout_s": float(timeout_s)}
+    body: dict[str, Any] = {
+        **_pose(x_um, y_um, gamma_urad), "wait": bool(wait), "timeout_s": float(timeout_s),
+        **({"controller_record": True} if controller_record else {}),
+    }  # fmt: skip
     http_timeout_s = timeout_s + _WAIT_MARGIN_S if wait else None
     return Call("POST", "/api/move", _json(MoveResult.from_json), body, http_timeout_s)
+
+
+def move_trace(move_id: int) -> Call[dict[str, Any]]:
+    """A move's recorded ticks as the JSON of ``GET /api/moves/{move_id}/trace``."""
+    if isinstance(move_id, bool) or not isinstance(move_id, int) or move_id < 1:
+        raise ValueError(f"move_id must be a positive integer, got {move_id!r}")
+
+    def parse(body: Any) -> dict[str, Any]:
+        if not isinstance(body, dict) or "columns" not in body:
+            raise errors.ProtocolError(f"not a move trace: {str(body)[:200]!r}")
+        return body
+
+    return Call("GET", f"/api/moves/{move_id}/trace", _json(parse))
 
 
 def jog(axis: Axis, step: float) -> Call[MoveResult]:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import asyncio
 import time
 from types import TracebackType
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import httpx
 
@@ -85,9 +85,21 @@ class AsyncClient:
         gamma_urad: float,
         wait: bool = True,
         timeout_s: float = 5.0,
+        *,
+        controller_record: bool = False,
     ) -> MoveResult:
-        """Absolute move; with ``wait`` return once on target (``MoveTimeoutError`` if not)."""
-        return await self._do(_calls.move(x_um, y_um, gamma_urad, wait, timeout_s))
+        """Absolute move; with ``wait`` return once on target (``MoveTimeoutError`` if not).
+        ``controller_record``: the controller records it too, at its servo rate (GCS
+        stages; ``RefusedError`` on others), in ``move_trace(...)["controller"]``."""
+        return await self._do(
+            _calls.move(x_um, y_um, gamma_urad, wait, timeout_s, controller_record)
+        )
+
+    async def move_trace(self, move_id: int) -> dict[str, Any]:
+        """A move's ticks from its command to on target plus 20 ms (``columns``), and the
+        controller's own record when it asked for one (``controller``; ``complete``
+        false while it is still read back: ask again)."""
+        return await self._do(_calls.move_trace(move_id))
 
     async def jog(self, axis: Axis, step: float) -> MoveResult:
         """Relative move of the setpoint along ``axis``: µm for x and y, µrad for gamma."""
