@@ -125,6 +125,10 @@ class StageScene:
             self._server.stop()
             self._server = None
 
+    def stop_frames(self) -> None:
+        """Send no more frames (the console is stopping: the pages must not be busy drawing)."""
+        self._stop.set()
+
     def _run(self) -> None:
         while not self._stop.wait(self._period_s):
             try:

@@ -13,10 +13,9 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-import uvicorn
 from fastapi import FastAPI
 
-from server.limits import uvicorn_limits
+from server.web_server import console_server
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -33,10 +32,7 @@ def serve_in_thread(
 ) -> Iterator[str]:
     """Run ``app`` under uvicorn in a thread; yields its base URL, e.g. ``http://127.0.0.1:PORT``."""
     port = free_port(host) if port is None else port
-    config = uvicorn.Config(
-        app, host=host, port=port, log_level="warning", lifespan="on", **uvicorn_limits()
-    )
-    server = uvicorn.Server(config)
+    server = console_server(app, host, port, log_level="warning")
     thread = threading.Thread(target=server.run, name="uvicorn", daemon=True)
     thread.start()
     deadline = time.monotonic() + timeout_s

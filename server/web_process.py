@@ -9,10 +9,8 @@ from __future__ import annotations
 import logging
 import sys
 
-import uvicorn
-
-from server.limits import uvicorn_limits
 from server.settings import Settings
+from server.web_server import console_server
 
 
 def main() -> int:
@@ -23,9 +21,7 @@ def main() -> int:
     from server.app import create_app
 
     app = create_app(settings)
-    uvicorn.run(
-        app, host=settings.host, port=settings.port, workers=1, log_level="info", **uvicorn_limits()
-    )
+    console_server(app, settings.host, settings.port).run()
     return 0
 
 

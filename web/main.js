@@ -56,10 +56,13 @@ function start() {
     if (ev.kind === "storage_fault") showMessage(`Storage failing, nothing is being recorded: ${ev.data.message}`);
     if (ev.kind === "control" && ev.data.forced) showMessage(`${ev.data.holder} took control from ${ev.data.previous}`, "info");
   });
-  stream.on("stale", ({ why }) => {
+  stream.on("stale", ({ why, lost }) => {
     jog.stopHold();
     status.markStale(true, why);
     showMessage("Lost the connection to the console; reconnecting…");
+    // After this paint: viser's client, reacting to its own socket's close (which the server
+    // sends just after this stream's), can hold the page's thread for seconds.
+    if (lost) setTimeout(() => view.suspend(), 20);
   });
   stream.on("live", ({ reconnect }) => {
     status.loadHealth();

@@ -12,10 +12,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import uvicorn
 from pydantic import ValidationError
 
-from server.limits import uvicorn_limits
 from server.security import ensure_token, url_with_token
 from server.settings import Settings, unknown_environment
 from server.stages import available
@@ -95,10 +93,9 @@ def main(args: argparse.Namespace) -> int:
         print("  bound beyond loopback: every request must carry the token", flush=True)
     if args.single_process or settings.clock == "virtual":
         from server.app import create_app
+        from server.web_server import console_server
 
         app = create_app(settings)
-        uvicorn.run(
-            app, host=settings.host, port=settings.port, log_level="info", **uvicorn_limits()
-        )
+        console_server(app, settings.host, settings.port).run()
         return 0
     return Supervisor(settings).run()

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import json
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -103,3 +105,41 @@ def test_a_slow_client_keeps_only_the_newest_state() -> None:
     assert client.dropped_states == 4
     assert len(client.events) == 256  # bounded: the oldest events go first
     assert client.events[-1] == "event 4"
+
+
+def test_a_stopping_console_says_bye_on_the_stream_before_closing(tmp_path: Path) -> None:
+    """A real uvicorn stopping: every /ws client gets a ``bye`` message, then a 1001 close,
+    while the server's other sockets are still open (the page acts on it before its 3D
+    view's socket closes: server.web_server)."""
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    from server.testing import serve_in_thread
+
+    cm = serve_in_thread(create_app(Settings(data_dir=tmp_path, view3d=False)))
+    url = cm.__enter__()
+    stopped = False
+    try:
+        with connect(url.replace("http://", "ws://") + "/ws", open_timeout=10) as ws:
+            assert json.loads(ws.recv(timeout=10))["type"] in ("state", "event")
+            stopper = threading.Thread(target=cm.__exit__, args=(None, None, None))
+            stopper.start()
+            stopped = True
+            kinds, close_code = _read_until_closed(ws, ConnectionClosed)
+            assert kinds[-1] == "bye"
+            assert close_code == 1001
+            stopper.join(timeout=20)
+    finally:
+        if not stopped:
+            cm.__exit__(None, None, None)
+
+
+def _read_until_closed(ws: Any, closed: type[Exception]) -> tuple[list[str], int | None]:
+    """The message types a websocket got until its close, and the close code it got."""
+    kinds: list[str] = []
+    while True:
+        try:
+            kinds.append(json.loads(ws.recv(timeout=10))["type"])
+        except closed as exc:
+            rcvd = getattr(exc, "rcvd", None)
+            return kinds, None if rcvd is None else int(rcvd.code)

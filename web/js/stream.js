@@ -38,6 +38,11 @@ export class Stream {
       if (ws !== this.ws) return;
       this.lastMs = performance.now();
       const m = JSON.parse(msg.data);
+      if (m.type === "bye") {  // the console is stopping: stale now, before its sockets close
+        this.goStale(m.data.reason);
+        this.reconnect();
+        return;
+      }
       if (m.type === "stage_down") {  // the web answers, the stage process does not: stale
         if (this.live) {
           this.live = false;
@@ -84,9 +89,11 @@ export class Stream {
     }
   }
 
+  // The connection itself is lost (closed, or silent): ``lost`` tells the page so, unlike a
+  // stage process that is away behind a web process still answering.
   goStale(why) {
     if (!this.live) return;
     this.live = false;
-    this.emit("stale", { why, sinceMs: this.lastMs });
+    this.emit("stale", { why, sinceMs: this.lastMs, lost: true });
   }
 }

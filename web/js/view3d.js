@@ -33,6 +33,7 @@ export class View3D {
     this.key = pageViewKey();
     this.tabTimer = null;
     this.tabSent = null; // the tab state the server has for this page's viewer
+    this.suspended = false; // unloaded while the console was away, to load again with it
     this.loads = 0;
   }
 
@@ -95,8 +96,19 @@ export class View3D {
     else this.load();
   }
 
+  // The console is gone: drop the view before viser's client handles its own lost socket
+  // (seconds of a software-rendered page's thread); it comes back with the console.
+  suspend() {
+    if (!this.loaded) return;
+    this.unload("the console is away: the 3D view comes back with it");
+    this.suspended = true;
+  }
+
   // After a restart the page's stream is back: so is /viser/ (same process).
-  onReconnect() { if (this.loaded) this.load(); }
+  onReconnect() {
+    if (this.loaded || this.suspended) this.load();
+    this.suspended = false;
+  }
 
   // The same keys jog while the view has focus: captured before viser sees them, and a
   // held jog stops when it loses focus. Escape halts from inside the view too.
