@@ -145,7 +145,10 @@ def _serve_args(data_dir: Path) -> argparse.Namespace:
 def test_serve_stops_before_the_banner_naming_the_path(
     bad: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(serve.uvicorn, "run", lambda *a, **k: pytest.fail("served anyway"))
+    from server import web_server
+
+    monkeypatch.setattr(web_server.ConsoleServer, "run", lambda *a, **k: pytest.fail("served"))
+    monkeypatch.setattr(serve.Supervisor, "run", lambda *a, **k: pytest.fail("supervised"))
     assert serve.main(_serve_args(bad)) == 2
     out, err = capsys.readouterr()
     assert str(bad) in err
