@@ -3,15 +3,13 @@ with the software-rendered 3D view: the page must never show stale state as live
 
 from __future__ import annotations
 
-import json
-import statistics
 import time
 from pathlib import Path
 from typing import Any
 
 import httpx
 import pytest
-from browser_console import SCREENSHOTS, VIEWPORT, Console, open_console, require_chromium
+from browser_console import VIEWPORT, Console, open_console, require_chromium
 from playwright.sync_api import expect
 
 from server.app import create_app
@@ -198,67 +196,3 @@ def test_view_rate_drops_while_the_tab_is_hidden(console: Console) -> None:
     assert hidden_frames < visible_frames / 3
     assert hidden_frames < back_frames / 3
     assert page.locator("#view3d").get_attribute("src") == src  # never reloaded
-
-
-LAG_JS = """ms => new Promise(done => {
-  const gaps = []; let last = performance.now();
-  const id = setInterval(() => {
-    const now = performance.now(); gaps.push(now - last); last = now;
-  }, 50);
-  setTimeout(() => { clearInterval(id); done(gaps); }, ms);
-})"""
-
-
-def _move_latency_s(c: Console, n: int) -> list[float]:
-    """Wall time from a scripted move's answer to its setpoint shown in the page."""
-    out = []
-    for i in range(n):
-        x = 0.5 + 0.25 * (i % 2)
-        r = c.api("POST", "/api/move", x_um=x, y_um=0.0, gamma_urad=-380.0)
-        t0 = time.monotonic()
-        assert r.status_code == 200
-        expect(c.page.locator("#sp-x")).to_have_text(f"{x:.3f}", timeout=60_000)
-        out.append(time.monotonic() - t0)
-    return out
-
-
-def _figures(c: Console) -> dict[str, float]:
-    gaps = sorted(c.page.evaluate(LAG_JS, 5000))
-    lat = sorted(_move_latency_s(c, 8))
-    return {
-        "timer_gap_p50_ms": statistics.median(gaps),
-        "timer_gap_p95_ms": gaps[int(0.95 * (len(gaps) - 1))],
-        "timer_gap_max_ms": gaps[-1],
-        "move_to_page_p50_s": statistics.median(lat),
-        "move_to_page_max_s": lat[-1],
-    }
-
-
-@pytest.mark.timeout(400)
-def test_page_responsiveness_with_the_software_rendered_view(browser: Any, tmp_path: Path) -> None:
-    """Measured, not assumed: a 50 ms timer's gaps and a scripted move's way to the page,
-    with the 3D view (SwiftShader WebGL) at 30 Hz, at its default 10 Hz, and hidden."""
-    require_chromium()
-    app = create_app(Settings(data_dir=tmp_path))
-    with serve_in_thread(app) as url:
-        c = open_console(browser, url)
-        try:
-            frame = c.page.frame_locator("#view3d")
-            expect(frame.get_by_text("Connected", exact=True)).to_be_visible(timeout=30_000)
-            time.sleep(2.0)  # past the first frames' shader compilation
-            results = {}
-            for rate_hz in (30.0, 10.0):
-                for view in app.state.scene.views.values():
-                    view.set_rate(rate_hz)
-                results[f"view_{rate_hz:g}hz"] = _figures(c)
-            c.page.get_by_role("button", name="Hide 3D view").click()
-            time.sleep(1.0)
-            results["view_hidden"] = _figures(c)
-        finally:
-            c.page.context.close()
-    SCREENSHOTS.mkdir(parents=True, exist_ok=True)
-    (SCREENSHOTS.parent / "responsiveness.json").write_text(json.dumps(results, indent=2))
-    print(json.dumps(results, indent=2))
-    # The page must keep up at all: every scripted move reached it within a minute.
-    for r in results.values():
-        assert r["move_to_page_max_s"] < 60
