@@ -65,6 +65,10 @@ def test_held_jog_runs_up_to_the_limit(console: Console) -> None:
 def test_event_log_says_who_did_what_newest_first(console: Console) -> None:
     page = console.page
     log = page.get_by_label("Event log", exact=True)
+    # This page's own 3D view logs its viser_open once connected: let it, before the move.
+    expect(page.frame_locator("#view3d").get_by_text("Connected", exact=True)).to_be_visible(
+        timeout=30_000
+    )
     r = httpx_move(console, "bench-script")
     assert r.status_code == 200, r.text
     expect(log.locator("li").first).to_contain_text("bench-script @ 127.0.0.1")
