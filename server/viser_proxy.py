@@ -38,8 +38,9 @@ log = logging.getLogger(__name__)
 TokenCheck = Callable[[HTTPConnection], bool]
 POLICY_VIOLATION = 1008  # websocket close code: the token was missing or wrong
 _PASSED_HEADERS = ("content-type", "content-encoding", "content-length", "cache-control")
-VIEW_KEY_PATTERN = "^[A-Za-z0-9_-]{8,64}$"
-_KEYED_PATH = re.compile(r"^v/([A-Za-z0-9_-]{8,64})/(.*)$", re.DOTALL)
+_VIEW_KEY = "[A-Za-z0-9_-]{8,64}"  # a page's view key (web/js/view3d.js draws it)
+VIEW_KEY_PATTERN = f"^{_VIEW_KEY}$"
+_KEYED_PATH = re.compile(f"^v/({_VIEW_KEY})/(.*)$", re.DOTALL)
 
 
 def viser_socket(conn: HTTPConnection) -> str | None:
