@@ -14,7 +14,6 @@ is all there is then.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import logging
 import socket
@@ -42,11 +41,13 @@ async def close_streams(app: FastAPI) -> int:
         scene.stop_frames()
     broadcaster = getattr(app.state, "broadcaster", None)
     clients = list(getattr(broadcaster, "clients", ()))
-    for client in clients:
-        with contextlib.suppress(Exception):  # one gone already is no reason to stop
-            await asyncio.wait_for(client.ws.send_text(BYE), STREAM_FIRST_S)
-            await client.ws.close(code=GOING_AWAY, reason="the console is stopping")
+    for client in clients:  # each client's own sender sends it, so nothing overtakes it
+        client.finish(BYE, GOING_AWAY, "the console is stopping")
     if clients:
+        waits = [asyncio.create_task(c.finished.wait()) for c in clients]
+        _, pending = await asyncio.wait(waits, timeout=STREAM_FIRST_S)
+        for wait in pending:  # a client that cannot take its bye is closed with the rest
+            wait.cancel()
         await asyncio.sleep(STREAM_FIRST_S)
     return len(clients)
 

@@ -48,24 +48,46 @@ class StreamClient:
         self.events: deque[str] = deque(maxlen=_EVENT_BACKLOG)
         self.dropped_states = 0
         self.wake = asyncio.Event()
+        self.last_word: tuple[str, int, str] | None = None
+        self.finished = asyncio.Event()
 
     def offer(self, state: str, events: list[str]) -> None:
+        if self.last_word is not None:  # nothing goes out after the last word
+            return
         if self.state is not None:
             self.dropped_states += 1
         self.state = state
         self.events.extend(events)
         self.wake.set()
 
+    def finish(self, message: str, code: int, reason: str) -> None:
+        """Send ``message`` after the pending events, instead of any newer state, then close
+        with ``code``; ``finished`` is set once that is done. The pump sends it, so it is
+        the last frame whatever the broadcaster offers meanwhile."""
+        self.last_word = (message, code, reason)
+        self.state = None
+        self.wake.set()
+
     async def pump(self) -> None:
         """Send what is pending whenever woken; events first, then the newest state."""
-        while True:
-            await self.wake.wait()
-            self.wake.clear()
-            while self.events:
-                await asyncio.wait_for(self.ws.send_text(self.events.popleft()), _SEND_TIMEOUT_S)
-            state, self.state = self.state, None
-            if state is not None:
-                await asyncio.wait_for(self.ws.send_text(state), _SEND_TIMEOUT_S)
+        try:
+            while True:
+                await self.wake.wait()
+                self.wake.clear()
+                while self.events:
+                    await asyncio.wait_for(
+                        self.ws.send_text(self.events.popleft()), _SEND_TIMEOUT_S
+                    )
+                if self.last_word is not None:
+                    message, code, reason = self.last_word
+                    await asyncio.wait_for(self.ws.send_text(message), _SEND_TIMEOUT_S)
+                    await self.ws.close(code=code, reason=reason)
+                    return
+                state, self.state = self.state, None
+                if state is not None:
+                    await asyncio.wait_for(self.ws.send_text(state), _SEND_TIMEOUT_S)
+        finally:
+            self.finished.set()
 
 
 class Broadcaster:
