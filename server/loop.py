@@ -699,8 +699,16 @@ class ControlLoop:
     def wait_on_target(self, move_id: int, timeout_s: float) -> StateSnapshot:
         """Wait until move ``move_id`` has been applied and is on target; raise on timeout."""
 
+        # A halt or fault counts only from a tick that drained the queue after the move's
+        # command went in (it did before this call): tick M is out, M+1 may have drained
+        # before it, M+2 did not. Before that, the snapshot may still show the halt that a
+        # queued reset clears (a move right after a reset was reported halted, under load).
+        fresh_from = self._snapshot.tick + 2
+
         def arrived(s: StateSnapshot) -> bool:
-            return (s.move_id >= move_id and s.on_target) or s.fault is not None or s.halted
+            if s.move_id >= move_id and s.on_target:
+                return True
+            return s.tick >= fresh_from and (s.fault is not None or s.halted)
 
         if not self.wait_until(arrived, timeout_s):
             flags = zip(("x", "y", "gamma"), self._snapshot.on_target_axes, strict=True)

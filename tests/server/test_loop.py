@@ -195,6 +195,51 @@ def test_wait_on_the_wall_clock_uses_the_thread() -> None:
     assert snap.on_target
 
 
+def test_a_move_right_after_a_reset_is_not_reported_halted_by_a_stale_snapshot() -> None:
+    """The reset and the move are queued; until a tick drains them the published snapshot
+    still shows the halt. The wait must look past it, not answer "halted during move"."""
+    loop = make_loop(clock="wall")  # not started: this thread is the loop, and is slow
+    loop.halt("test")
+    assert loop.step().halted
+    loop.reset("test")
+    move_id = loop.request_move(POSE, "test")
+    assert loop.snapshot().halted  # the stale snapshot the wait starts from
+    outcome: list[object] = []
+    waiter = threading.Thread(
+        target=lambda: outcome.append(_or_error(loop.wait_on_target, move_id, 5.0))
+    )
+    waiter.start()
+    while waiter.is_alive():
+        loop.step()
+    snap = outcome[0]
+    assert not isinstance(snap, Exception), snap
+    assert snap.move_id == move_id  # type: ignore[attr-defined]
+    assert snap.on_target  # type: ignore[attr-defined]
+
+
+def test_a_halt_during_the_wait_is_still_reported() -> None:
+    loop = make_loop(clock="wall")
+    move_id = loop.request_move(POSE, "test")
+    outcome: list[object] = []
+    waiter = threading.Thread(
+        target=lambda: outcome.append(_or_error(loop.wait_on_target, move_id, 5.0))
+    )
+    waiter.start()
+    loop.step()
+    loop.halt("test")  # the move is not on target yet: one tick in
+    while waiter.is_alive():
+        loop.step()
+    assert isinstance(outcome[0], FaultError)
+    assert "halted during move" in str(outcome[0])
+
+
+def _or_error(call: object, *args: object) -> object:
+    try:
+        return call(*args)  # type: ignore[operator]
+    except Exception as exc:
+        return exc
+
+
 class UnpluggedStage(SimStage):
     """A stage whose device is not there at start-up, and is plugged in later."""
 
