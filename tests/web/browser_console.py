@@ -63,7 +63,11 @@ class Console:
             if predicate(s):
                 return s
             if time.monotonic() > deadline:
-                raise AssertionError(f"state never satisfied the condition; last: {s}")
+                bar = self.page.locator("#message").text_content(timeout=5_000)
+                raise AssertionError(
+                    f"state never satisfied the condition; the page's message bar: {bar!r};"
+                    f" last state: {s}"
+                )
             time.sleep(0.05)
 
     def screenshot(self, name: str) -> Path:
@@ -80,11 +84,24 @@ class Console:
         return path
 
 
+# The page's own "Hide 3D view", as this browser would remember it (web/js/view3d.js).
+HIDE_VIEW_SCRIPT = "if (window === window.top) localStorage.setItem('microstage.view.hidden', '1');"
+
+
 def open_console(
-    browser: Any, live: str, before_load: Callable[[Any], None] | None = None
+    browser: Any,
+    live: str,
+    before_load: Callable[[Any], None] | None = None,
+    view3d: bool = True,
 ) -> Console:
-    """A fresh page on the console, the stage reset and moved inside its workspace."""
+    """A fresh page on the console, the stage reset and moved inside its workspace.
+
+    ``view3d=False`` opens it (and any page of its context) with the 3D view hidden, as
+    an operator's choice is remembered: tests of the rest of the page then do not share
+    the 2 cores with a software-rendered WebGL view they never look at."""
     context = browser.new_context(viewport=VIEWPORT)
+    if not view3d:
+        context.add_init_script(HIDE_VIEW_SCRIPT)
     page = context.new_page()
     c = Console(page, live)
     c.api("POST", "/api/reset")

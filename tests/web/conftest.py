@@ -52,7 +52,9 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
 
 
 @pytest.fixture
-def console(browser: Any, live: str) -> Iterator[Console]:
-    c = open_console(browser, live)
+def console(browser: Any, live: str, request: pytest.FixtureRequest) -> Iterator[Console]:
+    """The page; with its 3D view hidden for a test marked ``without_3d_view``."""
+    view3d = request.node.get_closest_marker("without_3d_view") is None
+    c = open_console(browser, live, view3d=view3d)
     yield c
     c.page.context.close()

@@ -73,6 +73,7 @@ def test_3d_canvas_is_not_blank(console: Console) -> None:
     assert dark > 0.002
 
 
+@pytest.mark.without_3d_view
 def test_jog_buttons_move_the_stage(console: Console) -> None:
     page = console.page
     page.get_by_role("button", name="Jog +x").click()
@@ -86,6 +87,7 @@ def test_jog_buttons_move_the_stage(console: Console) -> None:
     console.wait_for(lambda s: s["on_target"], timeout_s=10)
 
 
+@pytest.mark.without_3d_view
 def test_keys_jog_only_while_the_pad_has_focus(console: Console) -> None:
     page = console.page
     page.locator("h1").click()  # focus outside the pad
@@ -118,6 +120,7 @@ def test_keys_jog_while_the_3d_view_has_focus(console: Console) -> None:
     console.wait_for(lambda s: s["halted"] is True)
 
 
+@pytest.mark.without_3d_view
 def test_hold_to_jog_stops_on_release(console: Console) -> None:
     page = console.page
     page.get_by_label("step 0.01 µm").check()
@@ -130,6 +133,7 @@ def test_hold_to_jog_stops_on_release(console: Console) -> None:
     assert console.state()["setpoint"]["x_um"] == x  # and stopped on release
 
 
+@pytest.mark.without_3d_view
 def test_held_key_stops_when_the_pad_loses_focus(console: Console) -> None:
     page = console.page
     page.get_by_label("step 0.01 µm").check()
@@ -171,6 +175,7 @@ def test_click_far_out_is_refused_and_nothing_moves(console: Console) -> None:
     assert console.state()["setpoint"] == before
 
 
+@pytest.mark.without_3d_view
 def test_loop_toggle_changes_the_mode(console: Console) -> None:
     switch = console.page.get_by_role("switch", name="End-effector closed loop")
     switch.click()
@@ -181,6 +186,7 @@ def test_loop_toggle_changes_the_mode(console: Console) -> None:
     expect(switch).to_have_attribute("aria-checked", "false")
 
 
+@pytest.mark.without_3d_view
 def test_halt_is_instant_and_refusals_are_shown(console: Console) -> None:
     page = console.page
     page.get_by_role("button", name="HALT").click()
@@ -196,6 +202,7 @@ def test_halt_is_instant_and_refusals_are_shown(console: Console) -> None:
     expect(alert).to_contain_text("x_um")
 
 
+@pytest.mark.without_3d_view
 def test_dry_run_names_the_limiting_actuator(console: Console) -> None:
     page = console.page
     page.get_by_label("Target x (µm)").fill("40")
@@ -207,6 +214,7 @@ def test_dry_run_names_the_limiting_actuator(console: Console) -> None:
     expect(page.get_by_label("Check result")).to_contain_text("reachable")
 
 
+@pytest.mark.without_3d_view
 def test_three_point_run_fills_the_table(console: Console) -> None:
     page = console.page
     page.get_by_label("Number of points").fill("3")
@@ -247,7 +255,9 @@ def test_held_jog_stops_when_the_stream_drops(browser: Any, live: str) -> None:
         ws.connect_to_server()
         routes.append(ws)
 
-    c = open_console(browser, live, lambda page: page.route_web_socket(_is_stream, through))
+    c = open_console(
+        browser, live, lambda page: page.route_web_socket(_is_stream, through), view3d=False
+    )
     try:
         c.page.get_by_label("step 0.01 µm").check()
         c.page.get_by_role("button", name="Jog +x").hover()

@@ -44,7 +44,7 @@ def gcs_live(emulator: EmulatorServer, tmp_path_factory: pytest.TempPathFactory)
 
 @pytest.fixture
 def gcs_console(browser: Any, gcs_live: str) -> Iterator[Console]:
-    c = open_console(browser, gcs_live)
+    c = open_console(browser, gcs_live, view3d=False)
     yield c
     c.page.context.close()
 

@@ -89,7 +89,7 @@ def _without_recorder(page: Any) -> None:
 def test_without_the_recorder_the_panel_says_so(browser: Any, live: str) -> None:
     from browser_console import open_console
 
-    c = open_console(browser, live, _without_recorder)
+    c = open_console(browser, live, _without_recorder, view3d=False)
     try:
         expect(c.page.get_by_label("Last move note")).to_have_text(
             "recorder not available on this server"
@@ -104,7 +104,7 @@ def test_without_the_recorder_the_panel_says_so(browser: Any, live: str) -> None
 def test_last_move_plot_marks_settle_time_and_overshoot(browser: Any, live: str) -> None:
     from browser_console import open_console
 
-    c = open_console(browser, live, _recorder_routes)
+    c = open_console(browser, live, _recorder_routes, view3d=False)
     try:
         r = c.api("POST", "/api/move", x_um=1.0, y_um=0.0, gamma_urad=-380.0, wait=True)
         move_id = r.json()["move_id"]
@@ -132,6 +132,7 @@ def test_last_move_plot_marks_settle_time_and_overshoot(browser: Any, live: str)
         c.page.context.close()
 
 
+@pytest.mark.without_3d_view
 def test_last_move_plot_from_the_live_recorder(console: Console) -> None:
     """The stage process's recorder (issue 12 part 1), drawn by the page."""
     assert TRACE_PATH in console.api("GET", "/openapi.json").json()["paths"]

@@ -9,6 +9,7 @@ from playwright.sync_api import expect
 pytestmark = pytest.mark.browser
 
 
+@pytest.mark.without_3d_view
 def test_a_calibration_run_from_the_page_reports_its_validation(console: Console) -> None:
     page = console.page
     page.get_by_label("Run kind").select_option("calibrate")
@@ -24,6 +25,7 @@ def test_a_calibration_run_from_the_page_reports_its_validation(console: Console
     console.screenshot("run-calibrate")
 
 
+@pytest.mark.without_3d_view
 def test_a_sweep_run_from_the_page_fills_its_points(console: Console) -> None:
     page = console.page
     page.get_by_label("Run kind").select_option("sweep")

@@ -10,6 +10,7 @@ from playwright.sync_api import expect
 pytestmark = pytest.mark.browser
 
 
+@pytest.mark.without_3d_view
 def test_header_and_axes_show_the_stage_and_its_limits(console: Console) -> None:
     page = console.page
     expect(page.get_by_role("status", name="Stage kind")).to_have_text("simulated stage")
@@ -42,6 +43,7 @@ def test_header_and_axes_show_the_stage_and_its_limits(console: Console) -> None
     console.screenshot("axes-halted")
 
 
+@pytest.mark.without_3d_view
 def test_held_jog_runs_up_to_the_limit(console: Console) -> None:
     page = console.page
     x_max = console.api("GET", "/api/reach").json()["x_um"]["max"]
@@ -62,13 +64,11 @@ def test_held_jog_runs_up_to_the_limit(console: Console) -> None:
     expect(alert).to_contain_text("Refused")
 
 
+@pytest.mark.without_3d_view
 def test_event_log_says_who_did_what_newest_first(console: Console) -> None:
     page = console.page
     log = page.get_by_label("Event log", exact=True)
-    # This page's own 3D view logs its viser_open once connected: let it, before the move.
-    expect(page.frame_locator("#view3d").get_by_text("Connected", exact=True)).to_be_visible(
-        timeout=30_000
-    )
+    # The 3D view is hidden: no viser_open of this page's own can land above the move.
     r = httpx_move(console, "bench-script")
     assert r.status_code == 200, r.text
     expect(log.locator("li").first).to_contain_text("bench-script @ 127.0.0.1")
@@ -100,6 +100,7 @@ def httpx_move(c: Console, who: str) -> object:
     return httpx.post(f"{c.url}/api/move", json=body, headers={"X-Client": who}, timeout=10)
 
 
+@pytest.mark.without_3d_view
 def test_messages_do_not_push_the_layout(console: Console) -> None:
     page = console.page
     top = "() => document.querySelector('main').getBoundingClientRect().top + window.scrollY"
@@ -124,6 +125,7 @@ def test_refused_click_in_the_view_shows_in_the_message_bar(console: Console) ->
     )
 
 
+@pytest.mark.without_3d_view
 def test_saved_positions_and_relative_moves(console: Console) -> None:
     page = console.page
     page.get_by_label("Position name").fill("centre")
@@ -140,11 +142,12 @@ def test_saved_positions_and_relative_moves(console: Console) -> None:
     expect(page.get_by_role("button", name="Go to centre")).to_have_count(0)
 
 
+@pytest.mark.without_3d_view
 def test_stale_within_a_second_when_the_stream_stops(console: Console) -> None:
     """The stream frozen (no close, as a pulled cable): grey within 1 s, nothing claimed."""
     page = console.page
-    # Without the software-rendered view, so the page's own timers run when they should.
-    page.get_by_role("button", name="Hide 3D view").click()
+    # Without the software-rendered view (marked), so the page's timers run when they should.
+    expect(page.get_by_role("button", name="Show 3D view")).to_be_visible()
     expect(page.get_by_role("status", name="On target")).to_have_text("on target")
     # The stale moment is brief by design (the page reconnects 250 ms later), so it is
     # caught by the stream's own event, with what the page showed then, in page time.
