@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 CHROMIUM := /usr/bin/chromium
 
-.PHONY: run test lint typecheck bench browser clean kernels lock container-smoke
+.PHONY: run test lint typecheck bench browser clean kernels lock container-smoke screenshots
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -40,6 +40,11 @@ typecheck: $(STAMP)
 
 test: $(STAMP) browser lint typecheck kernels
 	$(BIN)/pytest
+
+# The browser tests again, saving a picture of the page at each of their moments into
+# artifacts/screenshots/ (docs/console.png is one of them); `make test` takes none.
+screenshots: $(STAMP) browser kernels
+	MICROSTAGE_SCREENSHOTS=1 $(BIN)/pytest tests/web -m browser
 
 bench: $(STAMP)
 	for f in bench/bench_*.py; do $(BIN)/python $$f || exit 1; done

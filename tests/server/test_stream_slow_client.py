@@ -42,8 +42,11 @@ def _stalled_client(host: str, port: int) -> socket.socket:
     return sock
 
 
-@pytest.mark.slow  # ~20 s: the kernel's socket buffers must fill before a send blocks
-def test_a_stalled_client_is_dropped_and_never_slows_the_others(tmp_path: Path) -> None:
+@pytest.mark.slow  # ~10 s: the kernel's socket buffers must fill before a send blocks
+def test_a_stalled_client_is_dropped_and_never_slows_the_others(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr("server.api.ws._SEND_TIMEOUT_S", 2.0)  # the mechanism, not its 10 s
     # The fastest stream the settings allow fills the stalled client's buffers soonest.
     app = create_app(Settings(data_dir=tmp_path, view3d=False, realtime=False, ws_hz=200))
     with serve_in_thread(app) as url:

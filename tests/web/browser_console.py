@@ -70,7 +70,12 @@ class Console:
                 )
             time.sleep(0.05)
 
-    def screenshot(self, name: str) -> Path:
+    def screenshot(self, name: str) -> Path | None:
+        """The whole page as ``artifacts/screenshots/<name>.png`` when MICROSTAGE_SCREENSHOTS
+        is set (``make screenshots``); a picture for people, not a check, and with the 3D
+        view shown a capture costs seconds of software rendering, so plain test runs skip it."""
+        if not os.environ.get("MICROSTAGE_SCREENSHOTS"):
+            return None
         SCREENSHOTS.mkdir(parents=True, exist_ok=True)
         path = SCREENSHOTS / f"{name}.png"
         # Grow the viewport to the whole page rather than a full-page capture, which
