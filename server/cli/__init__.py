@@ -116,5 +116,11 @@ def exit_process(code: int) -> NoReturn:
     sys.exit(code)
 
 
+def console_script() -> NoReturn:
+    """The ``microstage`` command's entry: ``main``, then ``exit_process`` as for
+    ``python -m server.cli`` (the script is a process's entry too)."""
+    exit_process(main())
+
+
 if __name__ == "__main__":
     exit_process(main())

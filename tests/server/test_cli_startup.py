@@ -126,3 +126,19 @@ def test_a_cli_process_exits_with_the_commands_code() -> None:
     )  # fmt: skip
     assert bad.returncode == 2
     assert "--n must be at least 1" in bad.stderr
+
+
+def test_the_microstage_script_ends_as_python_m_does() -> None:
+    """The installed command's entry is the fast exit's too, with the command's code."""
+    from importlib.metadata import entry_points
+
+    (script,) = entry_points(group="console_scripts", name="microstage")
+    assert script.value == "server.cli:console_script"
+    code = (
+        "import sys; from server.cli import console_script\n"
+        "sys.argv = ['microstage', 'experiment', 'random-points', '--n', '0']\n"
+        "console_script()"
+    )
+    bad = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert bad.returncode == 2
+    assert "--n must be at least 1" in bad.stderr
