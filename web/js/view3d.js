@@ -59,13 +59,28 @@ export class View3D {
     if (this.userHidden) return;
     this.loads++;
     this.tabSent = null;
+    this.releaseGl();
     this.frame.src = this.url();
     this.loaded = true;
     this.showState();
   }
 
+  // Navigating away from a live viewer tears its WebGL context down on the page's own
+  // thread: 4.7-6.2 s of one task on SwiftShader (measured, Chromium 2026), the whole
+  // console frozen. Losing the context first leaves nothing to tear down (no task over
+  // 0.1 s). Only three.js's canvas: getContext on any other would create a context.
+  releaseGl() {
+    try {
+      const canvas = this.frame.contentDocument && this.frame.contentDocument.querySelector("canvas[data-engine]");
+      const gl = canvas && (canvas.getContext("webgl2") || canvas.getContext("webgl"));
+      const lose = gl && gl.getExtension("WEBGL_lose_context");
+      if (lose) lose.loseContext();
+    } catch (_) { /* not loaded, or not ours: nothing to release */ }
+  }
+
   unload(why) {
     if (!this.loaded) return;
+    this.releaseGl();
     this.frame.src = "about:blank";
     this.loaded = false;
     this.showState(why);
