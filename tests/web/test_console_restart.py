@@ -43,6 +43,7 @@ def test_server_restart_under_an_open_page(browser: Any, restartable: tuple[Path
         expect(page.get_by_role("status", name="On target")).to_have_text("on target")
         loads = page.evaluate("() => window.consoleUi.view.loads")
         t_before = page.evaluate("() => window.consoleUi.chart.t.at(-1)")
+        _wait_for_a_quiet_page(page)
         page.evaluate(
             """() => window.consoleUi.stream.on("stale", () => {
                  window.__greyWallS = Date.now() / 1000;
@@ -88,6 +89,30 @@ def test_server_restart_under_an_open_page(browser: Any, restartable: tuple[Path
         assert grey_s < 1.0  # within the second promised, in the page's own event
     finally:
         page.context.close()
+
+
+QUIET_JS = """() => new Promise((done) => {
+  // Resolves once the page's thread has had no task over 50 ms for a second (up to 20 s).
+  let last = performance.now();
+  const seen = new PerformanceObserver((l) => {
+    if (l.getEntries().length) last = performance.now();
+  });
+  seen.observe({ entryTypes: ["longtask"] });
+  const start = performance.now();
+  const check = () => {
+    const now = performance.now();
+    if (now - last >= 1000 || now - start > 20000) { seen.disconnect(); done(now - start); }
+    else setTimeout(check, 100);
+  };
+  check();
+})"""
+
+
+def _wait_for_a_quiet_page(page: Any) -> None:
+    """The operator's case: a view that has been up a while. In its first seconds SwiftShader
+    compiles the scene's shaders and holds the page's thread for up to ~0.9 s at a time
+    (PerformanceObserver long tasks, measured), and a ``bye`` arriving then waits behind it."""
+    page.evaluate(QUIET_JS)
 
 
 @pytest.mark.timeout(300)  # two pages on software WebGL, on a shared 2-core machine
