@@ -6,6 +6,7 @@ const STALE_MS = 800;
 const WATCH_MS = 100;
 const FROZEN_MS = 300; // a 100 ms timer this late means the page itself was not running
 const RETRY_MS = [250, 500, 1000, 2000];
+const BUSY_MAX_MS = 3000; // silence behind our own long tasks is judged stale after this anyway
 
 export class Stream {
   constructor() {
@@ -15,6 +16,15 @@ export class Stream {
     this.attempt = 0;
     this.everLive = false;
     this.ws = null;
+    // The end of the page's latest long task (a 3D view loading on SwiftShader: many tasks
+    // of 0.1-0.9 s). Messages queue behind them, so silence then is not the server's.
+    this.busyEndMs = 0;
+    if (typeof PerformanceObserver !== "undefined" &&
+        (PerformanceObserver.supportedEntryTypes || []).includes("longtask")) {
+      new PerformanceObserver((list) => {
+        for (const e of list.getEntries()) this.busyEndMs = Math.max(this.busyEndMs, e.startTime + e.duration);
+      }).observe({ entryTypes: ["longtask"] });
+    }
   }
 
   on(kind, fn) { this.listeners[kind].push(fn); }
@@ -83,6 +93,9 @@ export class Stream {
     const gap = now - (this.lastTick || now);
     this.lastTick = now;
     if (gap > FROZEN_MS) return;
+    // Busy since the last message and not yet free for STALE_MS: what is queued may be fresh.
+    const busy = this.busyEndMs > this.lastMs && now - this.busyEndMs < STALE_MS;
+    if (busy && now - this.lastMs < BUSY_MAX_MS) return;
     if (this.live && now - this.lastMs > STALE_MS) {
       this.goStale("no data from the console for 0.8 s");
       this.reconnect();
