@@ -116,12 +116,17 @@ def test_a_console_restart_never_moves_the_controller(tmp_path: Path) -> None:
     ],
 )
 def test_each_link_fault_ends_halted_and_reported(tmp_path: Path, fault: str, status: str) -> None:
-    with running_emulator() as emu, console(emu, tmp_path) as client:
+    # 1 s, not 0.5 s: the emulator shares this process's GIL with the loop, and on a loaded
+    # CI machine a healthy tick once waited past 0.5 s (its late answer then made the link
+    # untrustworthy, as it must). A freeze is still told within two timeouts.
+    timeout_s = 1.0
+    with running_emulator() as emu, console(emu, tmp_path, timeout_s) as client:
         assert client.put("/api/loop", json={"mode": "closed"}).status_code == 200
         assert move(client, gamma_urad=-300.0).status_code == 200
         t0 = time.monotonic()
         emu.device.execute(fault)  # as typed on the emulator's terminal
-        wait_until(lambda: health(client)["status"] != "ok", 3.0, f"the reaction to {fault}")
+        react_s = 2 * timeout_s + 1.0
+        wait_until(lambda: health(client)["status"] != "ok", react_s, f"the reaction to {fault}")
         took = time.monotonic() - t0
         h = health(client)
         print(f"{fault}: {h['status']} after {took:.3f} s: {h['reason']}")
