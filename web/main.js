@@ -72,6 +72,7 @@ function start() {
       chart.clear();
       runs.list();
       view.onReconnect();
+      recorder.forget();
       showMessage("Connected to the console again", "info");
     }
   });

@@ -43,6 +43,7 @@ def test_server_restart_under_an_open_page(browser: Any, restartable: tuple[Path
         expect(page.get_by_role("status", name="On target")).to_have_text("on target")
         loads = page.evaluate("() => window.consoleUi.view.loads")
         t_before = page.evaluate("() => window.consoleUi.chart.t.at(-1)")
+        expect(page.locator("#move-info")).to_contain_text("samples at")  # the first move's plot
         _wait_for_a_quiet_page(page)
         page.evaluate(
             """() => window.consoleUi.stream.on("stale", () => {
@@ -81,9 +82,15 @@ def test_server_restart_under_an_open_page(browser: Any, restartable: tuple[Path
             t_start = max(w for text, w in walls if "server started" in text)
             t_stop = max(w for text, w in walls if "server stopped" in text)
             assert t_start > t_stop
+            # The last-move plot says it is from before; the new server's move 1 (the same
+            # id as the one shown) replaces it once settled.
+            info = page.locator("#move-info")
+            expect(info).to_contain_text("before the console restarted")
             r = httpx.post(f"{url}/api/move", json={"x_um": 1, "y_um": 0, "gamma_urad": -380})
             assert r.status_code == 200
             expect(page.locator("#sp-x")).to_have_text("1.000")
+            expect(info).not_to_contain_text("before", timeout=20_000)
+            expect(info).to_contain_text(f"move {r.json()['move_id']},")
             c.screenshot("restart-back")
         print(f"badges grey {grey_s:+.2f} s from the server's end (negative: while stopping)")
         assert grey_s < 1.0  # within the second promised, in the page's own event

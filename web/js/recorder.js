@@ -68,6 +68,15 @@ export class Recorder {
 
   note(text) { $("move-note").textContent = text; }
 
+  // The console came back: a restarted stage numbers its moves from 1 again, so the move
+  // shown may share its id with the next one. Forget it (the next settled move is
+  // fetched, whatever its id) and say the plot shown is from before.
+  forget() {
+    if (this.shownMove) $("move-info").textContent += " (before the console restarted)";
+    this.shownMove = 0;
+    this.pending = null;
+  }
+
   async probe() {
     try {
       const doc = await api("GET", "/openapi.json");
