@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -204,14 +205,7 @@ def test_a_move_right_after_a_reset_is_not_reported_halted_by_a_stale_snapshot()
     loop.reset("test")
     move_id = loop.request_move(POSE, "test")
     assert loop.snapshot().halted  # the stale snapshot the wait starts from
-    outcome: list[object] = []
-    waiter = threading.Thread(
-        target=lambda: outcome.append(_or_error(loop.wait_on_target, move_id, 5.0))
-    )
-    waiter.start()
-    while waiter.is_alive():
-        loop.step()
-    snap = outcome[0]
+    snap = _wait_stepping_by_hand(loop, move_id)
     assert not isinstance(snap, Exception), snap
     assert snap.move_id == move_id  # type: ignore[attr-defined]
     assert snap.on_target  # type: ignore[attr-defined]
@@ -220,24 +214,35 @@ def test_a_move_right_after_a_reset_is_not_reported_halted_by_a_stale_snapshot()
 def test_a_halt_during_the_wait_is_still_reported() -> None:
     loop = make_loop(clock="wall")
     move_id = loop.request_move(POSE, "test")
+
+    def halt_one_tick_in() -> None:  # the move is not on target yet
+        loop.step()
+        loop.halt("test")
+
+    outcome = _wait_stepping_by_hand(loop, move_id, halt_one_tick_in)
+    assert isinstance(outcome, FaultError)
+    assert "halted during move" in str(outcome)
+
+
+def _wait_stepping_by_hand(
+    loop: ControlLoop, move_id: int, meanwhile: Callable[[], None] = lambda: None
+) -> object:
+    """``wait_on_target``'s snapshot or error, waited for on another thread while this one
+    runs ``meanwhile`` and then steps the (not started) wall-clock loop until it returns."""
     outcome: list[object] = []
-    waiter = threading.Thread(
-        target=lambda: outcome.append(_or_error(loop.wait_on_target, move_id, 5.0))
-    )
+
+    def wait() -> None:
+        try:
+            outcome.append(loop.wait_on_target(move_id, 5.0))
+        except Exception as exc:
+            outcome.append(exc)
+
+    waiter = threading.Thread(target=wait)
     waiter.start()
-    loop.step()
-    loop.halt("test")  # the move is not on target yet: one tick in
+    meanwhile()
     while waiter.is_alive():
         loop.step()
-    assert isinstance(outcome[0], FaultError)
-    assert "halted during move" in str(outcome[0])
-
-
-def _or_error(call: object, *args: object) -> object:
-    try:
-        return call(*args)  # type: ignore[operator]
-    except Exception as exc:
-        return exc
+    return outcome[0]
 
 
 class UnpluggedStage(SimStage):

@@ -38,6 +38,11 @@ def require_chromium(path: Path = CHROMIUM) -> None:
 SCREENSHOTS = Path(__file__).resolve().parents[2] / "artifacts" / "screenshots"
 
 
+def screenshots_wanted() -> bool:
+    """Pictures only under MICROSTAGE_SCREENSHOTS (``make screenshots``): not checks."""
+    return bool(os.environ.get("MICROSTAGE_SCREENSHOTS"))
+
+
 class Console:
     """A page of the console with the console messages and page errors it produced."""
 
@@ -74,7 +79,7 @@ class Console:
         """The whole page as ``artifacts/screenshots/<name>.png`` when MICROSTAGE_SCREENSHOTS
         is set (``make screenshots``); a picture for people, not a check, and with the 3D
         view shown a capture costs seconds of software rendering, so plain test runs skip it."""
-        if not os.environ.get("MICROSTAGE_SCREENSHOTS"):
+        if not screenshots_wanted():
             return None
         SCREENSHOTS.mkdir(parents=True, exist_ok=True)
         path = SCREENSHOTS / f"{name}.png"

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from browser_console import SCREENSHOTS
+from browser_console import SCREENSHOTS, screenshots_wanted
 from playwright.sync_api import expect
 
 
@@ -20,8 +20,9 @@ def test_swagger_ui_renders_offline(browser: Any, live: str) -> None:
         page.goto(f"{live}/docs")
         expect(page.locator(".opblock-summary-path", has_text="/api/move").first).to_be_visible()
         expect(page.locator(".opblock-summary-path", has_text="/api/state").first).to_be_visible()
-        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
-        page.screenshot(path=str(SCREENSHOTS / "docs.png"))
+        if screenshots_wanted():
+            SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+            page.screenshot(path=str(SCREENSHOTS / "docs.png"))
     finally:
         context.close()
     assert outside == []
