@@ -90,12 +90,12 @@ export class Stream {
   // time is not the server's silence, so judge on the next tick, after those messages.
   watch() {
     const now = performance.now();
-    const gap = now - (this.lastTick || now);
+    const prev = this.lastTick || now;
     this.lastTick = now;
-    if (gap > FROZEN_MS) return;
-    // Busy since the last message and not yet free for STALE_MS: what is queued may be fresh.
-    const busy = this.busyEndMs > this.lastMs && now - this.busyEndMs < STALE_MS;
-    if (busy && now - this.lastMs < BUSY_MAX_MS) return;
+    if (now - prev > FROZEN_MS) return;
+    // A long task of ours ended since the last tick: messages queued behind it may not have
+    // run yet, so judge on the next tick (one tick late at most, 3 s of silence at most).
+    if (this.busyEndMs > prev && now - this.lastMs < BUSY_MAX_MS) return;
     if (this.live && now - this.lastMs > STALE_MS) {
       this.goStale("no data from the console for 0.8 s");
       this.reconnect();
