@@ -8,8 +8,9 @@ each cached function), which is most of a 200-point ``random-points`` run; the
 extension imports in milliseconds and needs only numpy. Both compile the same Python
 functions of ``kernel``.
 
-The extension's name carries a digest of everything its code depends on (the kernel and
-control-law sources, numba, numpy and Python versions, the CPU), so a stale one is never loaded.
+The extension's name carries a digest of everything its code depends on (the kernel,
+control-law and builder sources, numba, numpy and Python versions, the CPU), so a stale
+one is never loaded.
 When it is missing, ``load`` builds it once in a subprocess (``python -m sim.plant.aot``,
 about as long as numba's first compile) and returns None if that fails: no C compiler, no
 writable directory (a failed build is remembered per digest), ``MICROSTAGE_KERNEL=jit``;
@@ -24,7 +25,9 @@ import importlib.util
 import logging
 import os
 import sys
+from collections.abc import Callable
 from types import ModuleType
+from typing import Any
 
 # Paths are os.path strings (no pathlib), and subprocess, shutil, tempfile and warnings are
 # imported where a build needs them: every process loads the extension, one in many builds
@@ -33,7 +36,8 @@ from types import ModuleType
 _log = logging.getLogger(__name__)
 
 _HERE = os.path.dirname(os.path.realpath(__file__))
-_SOURCES = (
+_SOURCES = (  # this file too: how it builds is part of what it built
+    os.path.join(_HERE, "aot.py"),
     os.path.join(_HERE, "kernel.py"),
     os.path.join(os.path.dirname(_HERE), "control_law.py"),
 )
@@ -167,9 +171,8 @@ def build(out_dir: str) -> str:
         cc.verbose = False
         cc.target_cpu = "host"  # as numba's JIT: 20 % faster than a generic x86-64 build
         for fn_name, signature in kernel.SIGNATURES.items():
-            fn = getattr(kernel, fn_name)
             export = cc.export(fn_name, signature)  # type: ignore[no-untyped-call]
-            export(getattr(fn, "py_func", fn))
+            export(_trampoline(getattr(kernel, fn_name)))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             cc.compile()
@@ -177,6 +180,22 @@ def build(out_dir: str) -> str:
         final = os.path.join(out_dir, os.path.basename(_path(name)))
         os.replace(os.path.join(tmp, built), final)
     return final
+
+
+def _trampoline(dispatcher: Any) -> Callable[..., Any]:
+    """A function of the dispatcher's arity that calls it. ``numba.pycc`` compiles what it
+    exports with its own default flags (no fastmath, nothing of the ``njit`` options), and
+    the helpers inlined into it with them: exporting this instead keeps each entry point
+    compiled as ``kernel`` jitted it (fastmath for the plant, exact for the law), one call
+    inside the extension."""
+    import inspect
+
+    n_args = len(inspect.signature(dispatcher.py_func).parameters)
+    names = ", ".join(f"a{i}" for i in range(n_args))
+    scope: dict[str, Any] = {"dispatcher": dispatcher}
+    exec(f"def entry({names}):\n    return dispatcher({names})\n", scope)
+    entry: Callable[..., Any] = scope["entry"]
+    return entry
 
 
 if __name__ == "__main__":
