@@ -75,8 +75,9 @@ P = {name: i for i, name in enumerate(PARS)}
 X, VOLTS, INTEG, NOTCH, GAUGE = 0, 6, 9, 12, 18
 # state: servo on (1.0), set voltage (V), targets (µm), present probe noise (pose units)
 SERVO, VSET, TARGETS, PROBE_NOISE = 21, 24, 27, 30
-SCRATCH = 33  # 9: free extensions u and the next mechanism state, inside a call
-PLAY = 42  # 3 x n_ops play operator outputs, row per actuator
+SCRATCH = 33  # 12, inside a call: free extensions u, the next mechanism state, play sums
+PLAY_SUM = SCRATCH + 9  # 3: each actuator's sum of its play operators' outputs
+PLAY = 45  # 3 x n_ops play operator outputs, row per actuator
 AD, BD, SKEW, JG, HESS, TINV = 0, 36, 54, 63, 72, 99  # constants: 6x6, 6x3, 3x3, 3x3, 3x3x3, 3x3
 KAPPA, SPAN, SENSOR_UM, STRAIN_UM, NOPS = 108, 109, 110, 113, 114  # scalars, 3 probe sigmas
 ZIG_K, ZIG_W, ZIG_F = 115, 371, 627  # 256 each: the ziggurat's tables (``ziggurat_tables``)
@@ -144,7 +145,16 @@ def _uniform(rng: NDArray[np.uint64], i: int) -> float:
 
 
 def _normal(rng: NDArray[np.uint64], i: int, c: FloatArray) -> float:
-    """One standard normal deviate from stream i (the ziggurat, tables in c).
+    """One standard normal deviate from stream i (``_normal_from`` on rng[i])."""
+    z, x = _normal_from(rng[i], c)
+    rng[i] = z
+    return x
+
+
+def _normal_from(z: np.uint64, c: FloatArray) -> tuple[np.uint64, float]:
+    """One standard normal deviate from a SplitMix64 state z (the ziggurat, tables in c):
+    (the state after it, the deviate). The state passes in a register, not through the
+    stream's array: in the servo loop that is a load and a store less per draw.
 
     The draw's top 63 bits as an int64 (numba's uint64 arithmetic and conversions run
     eight times slower): layer in bits 0-7, sign in bit 8, a 52-bit position above. One
@@ -153,7 +163,8 @@ def _normal(rng: NDArray[np.uint64], i: int, c: FloatArray) -> float:
     out = 0.0
     done = False
     while not done:
-        b = np.int64(_next_u64(rng, i) >> _U1)
+        z += _GOLDEN
+        b = np.int64(_mix(z) >> _U1)
         idx = b & 0xFF
         rabs = (b >> 9) & _LOW52
         x: float = rabs * c[ZIG_W + idx]
@@ -164,16 +175,19 @@ def _normal(rng: NDArray[np.uint64], i: int, c: FloatArray) -> float:
         elif idx == 0:  # the tail beyond r, by Marsaglia's exponential method
             xx = 0.0
             while True:
-                xx = -math.log1p(-_uniform(rng, i)) / _ZIG_R
-                yy = -math.log1p(-_uniform(rng, i))
+                z += _GOLDEN
+                xx = -math.log1p(-_unit(_mix(z))) / _ZIG_R
+                z += _GOLDEN
+                yy = -math.log1p(-_unit(_mix(z)))
                 if yy + yy > xx * xx:
                     break
             out, done = (-(_ZIG_R + xx) if x < 0.0 else _ZIG_R + xx), True
         else:  # the wedge: accept under the density
             f0 = c[ZIG_F + idx]
-            if (c[ZIG_F + idx - 1] - f0) * _uniform(rng, i) + f0 < math.exp(-0.5 * x * x):
+            z += _GOLDEN
+            if (c[ZIG_F + idx - 1] - f0) * _unit(_mix(z)) + f0 < math.exp(-0.5 * x * x):
                 out, done = x, True
-    return out
+    return z, out
 
 
 def _probe_noise(s: FloatArray, c: FloatArray, rng: NDArray[np.uint64]) -> None:
@@ -183,13 +197,15 @@ def _probe_noise(s: FloatArray, c: FloatArray, rng: NDArray[np.uint64]) -> None:
 
 
 def _tip_free(s: FloatArray, c: FloatArray) -> None:
-    """Free extensions u = d·H(V) (µm) into s[SCRATCH:SCRATCH+3] (Prandtl–Ishlinskii)."""
+    """Free extensions u = d·H(V) (µm) into s[SCRATCH:SCRATCH+3] (Prandtl–Ishlinskii),
+    and the play operators' sums behind them into s[PLAY_SUM:+3]."""
     n_ops = int(c[NOPS])
     d, w_lin, w_play = c[PARS_AT + 7], c[PARS_AT + 5], c[PARS_AT + 6]
     for i in range(3):
         acc = 0.0
         for j in range(n_ops):
             acc += s[PLAY + n_ops * i + j]
+        s[PLAY_SUM + i] = acc
         s[SCRATCH + i] = d * (w_lin * s[VOLTS + i] + w_play * acc / n_ops)
 
 
@@ -200,6 +216,12 @@ def _servo_steps(
 
     The gauge noise of step k, actuator i is c[STRAIN_UM] times a unit normal draw from
     the gauges' stream, or noise[3k + i] when ``noise`` is given (the tests' reference).
+
+    The play operators move as a prefix: with ascending thresholds r_j, any history keeps
+    z_j + r_j non-decreasing and z_j - r_j non-increasing in j (|z_j - z_k| <= |r_j - r_k|),
+    so a voltage that pushes operator j pushes every one below it, and one that leaves the
+    first in its band leaves all. Clamping operators in order until one stays is the
+    same as clamping all; at rest it is one comparison per actuator instead of n_ops.
 
     One function on purpose (longer than the house's 40 lines): split into per-actuator
     helpers, numba ran it at half the speed.
@@ -213,12 +235,17 @@ def _servo_steps(
     n_ops = int(c[NOPS])
     u, nxt = SCRATCH, SCRATCH + 3
     given = noise.shape[0] > 0
+    th0 = c[THRESH]
+    z_rng = rng[STRAIN_STREAM]
     _tip_free(s, c)
     for k in range(n_steps):
         for i in range(3):
             tip = a * s[u + i] + b * s[X + i]  # 1. gauge sample
             r = (tip - l0) / span
-            z = noise[3 * k + i] if given else _normal(rng, STRAIN_STREAM, c)
+            if given:
+                z = noise[3 * k + i]
+            else:
+                z_rng, z = _normal_from(z_rng, c)
             g = tip + c[p + 10 + i] * span * (r * r - 0.75 * r) + sigma * z
             s[GAUGE + i] = g
             if s[SERVO + i] > 0.5:  # 2. PI servo, conditional integration
@@ -237,13 +264,21 @@ def _servo_steps(
             v = s[VOLTS + i]
             v = min(max(v + min(max(vc - v, -slew), slew), vmin), vmax)  # 3. slew, clip
             s[VOLTS + i] = v
-            acc = 0.0
-            for j in range(n_ops):  # 4. play operators
-                th = c[THRESH + j]
-                z = max(v - th, min(v + th, s[PLAY + n_ops * i + j]))
-                s[PLAY + n_ops * i + j] = z
-                acc += z
-            s[u + i] = d * (w_lin * v + w_play * acc / n_ops)
+            row = PLAY + n_ops * i  # 4. play operators, the moving prefix
+            z0 = s[row]
+            if z0 < v - th0 or z0 > v + th0:
+                for j in range(n_ops):
+                    th = c[THRESH + j]
+                    old = s[row + j]
+                    z = max(v - th, min(v + th, old))
+                    if z == old:
+                        break
+                    s[row + j] = z
+                acc = 0.0
+                for j in range(n_ops):
+                    acc += s[row + j]
+                s[PLAY_SUM + i] = acc
+            s[u + i] = d * (w_lin * v + w_play * s[PLAY_SUM + i] / n_ops)
         for r6 in range(6):  # 5. exact ZOH of the mechanism
             acc = 0.0
             for j in range(6):
@@ -253,6 +288,7 @@ def _servo_steps(
             s[nxt + r6] = acc
         for r6 in range(6):
             s[X + r6] = s[nxt + r6]
+    rng[STRAIN_STREAM] = z_rng
 
 
 def _true_pose(s: FloatArray, c: FloatArray, out: FloatArray, o: int) -> None:
@@ -641,6 +677,7 @@ _SCALAR = (
     "_next_u64",
     "_unit",
     "_uniform",
+    "_normal_from",
     "_normal",
     "_probe_noise",
     "_tip_free",

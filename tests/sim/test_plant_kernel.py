@@ -45,6 +45,33 @@ def test_compiled_kernel_matches_numpy_reference(targets, on, vset) -> None:  # 
     assert not np.allclose(a[0], 0.0)  # the run moved the mechanism
 
 
+@settings(max_examples=40, deadline=None)
+@given(
+    segments=st.lists(
+        st.tuples(
+            st.lists(st.floats(-20.0, 120.0), min_size=3, max_size=3),
+            st.integers(1, 40),
+        ),
+        min_size=2,
+        max_size=12,
+    )
+)
+def test_play_operators_moving_as_a_prefix_equal_clamping_all(
+    segments: list[tuple[list[float], int]],
+) -> None:
+    """The kernel clamps play operators in order until one stays put; the reference
+    clamps every one. Voltage mode, set voltages up and down the range in random order
+    and for random times (reversals large and small, mid-slew too): the same operators."""
+    stage = SimulatedStage(seed=1)
+    a, b = _state(stage), _state(stage)
+    for vset, n in segments:
+        noise = np.zeros((n, 3))
+        _run(kernel.servo_run, stage, a, [0, 0, 0], [0, 0, 0], vset, noise)
+        _run(reference.servo_run_reference, stage, b, [0, 0, 0], [0, 0, 0], vset, noise)
+    for got, want in zip(a, b, strict=True):
+        assert_allclose(got, want, rtol=1e-10, atol=1e-10)
+
+
 def test_kernel_is_compiled_with_numba() -> None:
     assert kernel.COMPILED
 
