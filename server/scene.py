@@ -162,7 +162,8 @@ class StageScene:
         )
         rest = drawing.draw(Pose(0.0, 0.0, 0.0), 1.0)
         for i in range(3):
-            base = (*rest.pzt_base_mm[i], scene_view.Z_LINKS_MM)
+            bx, by = rest.pzt_base_mm[i]
+            base = (float(bx), float(by), scene_view.Z_LINKS_MM)
             sc.add_icosphere(f"/stage/pzt_base{i + 1}", 1.0, (70, 70, 70), position=base)
             sc.add_label(f"/labels/pzt{i + 1}", f"PZT{i + 1}", position=base, anchor="top-center")
         # Jog directions at a glance: +x red, +y green, in a corner of the base.

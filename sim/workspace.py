@@ -39,7 +39,8 @@ class StrokeRange:
 
     def corners_um(self) -> FloatArray:
         """The 8 corners of the actuator box, shape (8, 3)."""
-        return self.min_um + _CORNERS * (self.max_um - self.min_um)
+        corners: FloatArray = self.min_um + _CORNERS * (self.max_um - self.min_um)
+        return corners
 
 
 # Commandable extension per PZT: with eq. 5, 0…10 µm on all three gives γ = −765 µrad,

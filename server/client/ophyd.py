@@ -176,9 +176,10 @@ class _AxisMove(MovableLogic[float]):
         super().__init__(setpoint=setpoint, readback=readback)
         self._link, self._axis = link, axis
 
-    async def stop(self) -> None:
+    async def ensure_stopped(self) -> None:
         # bluesky stops every axis it moved at the end of each plan: halt (which latches
-        # until a reset) only a move still in flight, as after an abort or a pause.
+        # until a reset) only a move still in flight, as after an abort or a pause. The
+        # console answers a halt once the loop has applied it: the motion has stopped.
         if self._link.moves_in_flight:
             await self._link.client.halt()
 
@@ -219,7 +220,7 @@ class MicrostageAxis(StandardReadable, StandardMovable[float]):
         super().__init__(name=name)
 
     @cached_property
-    def movable_logic(self) -> _AxisMove:
+    def logic(self) -> _AxisMove:
         return _AxisMove(self.setpoint, self.readback, self._link, self._axis)
 
     async def _command(self, value: float | None) -> None:
