@@ -252,7 +252,7 @@ class ControlLoop:
         packed, v = self._packed, self._tv
         if packed is not None and "exchange" not in self._stage_vars:  # _exchange, inlined
             packed(self._targets_in[nxt], dt_s, v)
-            self.kinematics.pose_into(v, RV_PROBE, _TV_MEASURED)
+            self.kinematics.probes.pose_into(v, RV_PROBE, _TV_MEASURED)  # a call less
             self._has_measured = True
         else:
             self._exchange(self._targets_in[nxt], dt_s)

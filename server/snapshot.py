@@ -9,6 +9,7 @@ tick's readings as a vector (``RV_*``), the form the loop's per-tick path keeps 
 
 from __future__ import annotations
 
+from array import array
 from dataclasses import dataclass, fields
 from typing import Any, Literal
 
@@ -71,8 +72,10 @@ class LatencyRing:
     """The last ``size`` lateness and duration samples (s) and their percentiles (ms)."""
 
     def __init__(self, size: int = 2000) -> None:
-        self._late = np.zeros(size)
-        self._dur = np.zeros(size)
+        # array.array: the loop writes two floats a tick, which a Python float array takes
+        # without numpy's scalar-assignment cost (~0.15 µs each); a window is one memcpy.
+        self._late = array("d", bytes(8 * size))
+        self._dur = array("d", bytes(8 * size))
         self._size = size
         self._n = 0
 
@@ -89,8 +92,9 @@ class LatencyRing:
     def window(self) -> LatencyWindow:
         """A copy of the samples now, whose percentiles are computed when first read: the
         loop takes one every ``_STATS_EVERY`` ticks, and only a reader pays the sorting."""
-        k = min(self._n, self._late.size)
-        return LatencyWindow(self._late[:k].copy(), self._dur[:k].copy())
+        k = min(self._n, self._size)
+        late = np.frombuffer(self._late, dtype=np.float64, count=k).copy()
+        return LatencyWindow(late, np.frombuffer(self._dur, dtype=np.float64, count=k).copy())
 
 
 class LatencyWindow:

@@ -107,6 +107,7 @@ class SimStage:
         )
         self._memory_path = memory_path
         self._memory_written_s = -math.inf
+        self._memory_due_s = -math.inf  # the clock time from which a write may be due
         self._memory_targets: tuple[float, ...] | None = None
         self._stopped = False  # latched by any thread (a bool's write is atomic), read per tick
         self._stop_pending = False  # set by another thread; the loop thread acts on it
@@ -163,7 +164,8 @@ class SimStage:
         self.plant.advance_probed(targets, dt_s, out, self._pz, zi)
         self._zi = zi + N_PROBE_Z
         out[RV_T_S] = self.plant.t_s
-        if self._memory_path is not None:
+        # the memory's clock checked here: most ticks end at this line, without a call
+        if self._memory_path is not None and time.monotonic() >= self._memory_due_s:
             self._remember()
 
     def held_targets(self) -> Actuators:
@@ -243,12 +245,13 @@ class SimStage:
         return held
 
     def _remember(self, force: bool = False) -> None:
-        """Write the held targets (atomically) when they changed, at most every 50 ms."""
+        """Write the held targets (atomically) when they changed, looking at most every 50 ms."""
         if self._memory_path is None:
             return
         now = time.monotonic()
         if not (force or now - self._memory_written_s >= _MEMORY_EVERY_S):
             return  # checked first: most ticks end here, before any rounding
+        self._memory_due_s = now + _MEMORY_EVERY_S  # unchanged or not: checked again then
         targets = tuple(round(float(v), 9) for v in self.plant.targets)
         if targets == self._memory_targets:
             return
