@@ -9,8 +9,11 @@
    from process start, imports included, with a warm kernel cache; target >= 600x.
 
 Times are CPU time of this process (1, 2) or of the child (3, wall time printed beside
-it): on a shared machine wall time measures the neighbours. Medians of repeats; the load
-average is printed with the figures. Run: ``python bench/bench_sim.py``.
+it): on a shared machine wall time measures the neighbours. Each figure is the best of
+``REPEATS`` runs, with their median beside it: what the neighbours of a shared virtual
+machine add (this one's speed swings by 2x within minutes) only ever lengthens a run, so
+the shortest is the code's own time (``timeit``'s reasoning). The load average is printed
+with the figures. Run: ``python bench/bench_sim.py``.
 """
 
 from __future__ import annotations
@@ -41,19 +44,21 @@ from sim.plant import SimulatedStage, kernel  # noqa: E402
 from sim.plant.closed_loop import ClosedLoop  # noqa: E402
 from sim.types import POSE_FIELDS, Pose  # noqa: E402
 
-REPEATS = 5
+REPEATS = 9
 SEEDS = range(
     1, 11
 )  # Table III, by hand: python -c "import bench.bench_sim as b; b.table3_over_seeds()"
 GOAL = Pose(3.0, -2.0, -400.0)
 
 
-def _median(fn: Callable[[], float], repeats: int = REPEATS) -> float:
-    return statistics.median(fn() for _ in range(repeats))
+def _best_and_median(fn: Callable[[], float], repeats: int = REPEATS) -> tuple[float, float]:
+    """(the fastest, the median) of ``repeats`` runs of fn, which returns a duration."""
+    runs = [fn() for _ in range(repeats)]
+    return min(runs), statistics.median(runs)
 
 
-def kernel_factor(sim_s: float = 5.0) -> float:
-    """Simulated seconds per CPU second of the fused closed loop."""
+def kernel_factor(sim_s: float = 5.0) -> tuple[float, float]:
+    """Simulated seconds per CPU second of the fused closed loop: (best, median)."""
     ctrl = Controller()
     ctrl.set_mode("closed")
     ctrl.set_setpoint(GOAL)
@@ -63,13 +68,15 @@ def kernel_factor(sim_s: float = 5.0) -> float:
     def once() -> float:
         t0 = time.process_time()
         loop.run(sim_s)
-        return sim_s / (time.process_time() - t0)
+        return time.process_time() - t0
 
-    return _median(once)
+    best_s, median_s = _best_and_median(once)
+    return sim_s / best_s, sim_s / median_s
 
 
-def tick_us(n: int = 2000) -> float:
-    """CPU µs of one ControlLoop.step() (1 ms of loop time) with SimStage, closed loop."""
+def tick_us(n: int = 2000) -> tuple[float, float]:
+    """CPU µs of one ControlLoop.step() (1 ms of loop time) with SimStage, closed loop:
+    (best, median)."""
     ctrl = Controller()
     loop = ControlLoop(
         SimStage(seed=1),
@@ -88,7 +95,7 @@ def tick_us(n: int = 2000) -> float:
             loop.step()
         return (time.process_time() - t0) / n * 1e6
 
-    return _median(once)
+    return _best_and_median(once)
 
 
 def cli_run() -> tuple[float, float, float]:
@@ -141,21 +148,25 @@ def _paper(mode: str) -> np.ndarray:
 def main() -> None:
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; kernel: "
           f"{getattr(kernel, 'BACKEND', 'jit')}")  # fmt: skip
-    k = kernel_factor()
-    print(f"1. kernel, fused closed loop:     {k:7.0f}x real time   (target >= 1000)")
-    us = tick_us()
+    k, k_median = kernel_factor()
+    print(
+        f"1. kernel, fused closed loop:     {k:7.0f}x real time   (target >= 1000;"
+        f" median {k_median:.0f}x)"
+    )
+    us, us_median = tick_us()
     print(
         f"2. server tick, ControlLoop.step: {1e3 / us:7.1f}x real time   (target >= 100;"
-        f" {us:.1f} µs per 1 ms tick)"
+        f" {us:.1f} µs per 1 ms tick; median {us_median:.1f} µs = {1e3 / us_median:.0f}x)"
     )
     cli_run()  # warm: the kernel extension and the bytecode caches exist from here on
-    runs = [cli_run() for _ in range(3)]
+    runs = [cli_run() for _ in range(5)]
     sim_s = runs[0][0]
-    cpu = statistics.median(r[1] for r in runs)
-    wall = statistics.median(r[2] for r in runs)
+    cpu, cpu_median = min(r[1] for r in runs), statistics.median(r[1] for r in runs)
+    wall = min(r[2] for r in runs)
     print(
         f"3. random-points --n 200 process: {sim_s / cpu:7.0f}x real time   (target >= 600;"
-        f" {sim_s:.0f} s simulated in {cpu:.2f} s CPU, {wall:.2f} s wall = {sim_s / wall:.0f}x)"
+        f" {sim_s:.0f} s simulated in {cpu:.2f} s CPU, {wall:.2f} s wall = {sim_s / wall:.0f}x;"
+        f" median {cpu_median:.2f} s CPU = {sim_s / cpu_median:.0f}x)"
     )
     print(f"load average {os.getloadavg()[0]:.2f}")
 
