@@ -167,9 +167,8 @@ def _normal_from(z: np.uint64, c: FloatArray) -> tuple[np.uint64, float]:
         b = np.int64(_mix(z) >> _U1)
         idx = b & 0xFF
         rabs = (b >> 9) & _LOW52
-        x: float = rabs * c[ZIG_W + idx]
-        if (b >> 8) & 1:
-            x = -x
+        # the sign as a factor, not a branch: a coin flip mispredicts half the time
+        x: float = rabs * c[ZIG_W + idx] * (1.0 - 2.0 * ((b >> 8) & 1))
         if rabs < c[ZIG_K + idx]:  # inside the layer's rectangle: 99 % of draws
             out, done = x, True
         elif idx == 0:  # the tail beyond r, by Marsaglia's exponential method
