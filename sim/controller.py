@@ -235,7 +235,7 @@ class Controller:
         goal = self._law_goal(self.setpoint)
         start = [law.reference_state(st, i)[0] + offset[i] for i in range(3)]
         move = self.kinematics.inverse(np.subtract(goal, start))
-        distance_um = float(np.max(np.abs(move)))
+        distance_um = float(np.abs(move).max())
         duration = cfg.move_duration_s(distance_um)
         law.plan_move(st, goal, duration, offset)
 

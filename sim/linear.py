@@ -33,7 +33,7 @@ def _as_vectors(values: ArrayLike, what: str) -> FloatArray:
     a = np.asarray(values, dtype=np.float64)
     if a.shape[-1:] != (3,):
         raise ValueError(f"{what} must have shape (..., 3), got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():  # the method: np.all's wrapper costs µs on a 3-vector
         raise ValueError(f"{what} must be finite")
     return a
 

@@ -15,7 +15,6 @@ Both serialise to JSON (``to_dict`` / ``model_from_dict``) with a ``kind`` and a
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import math
 from dataclasses import dataclass, field
@@ -26,8 +25,7 @@ from numpy.typing import ArrayLike
 
 from sim.linear import LinearKinematics
 from sim.types import FloatArray, Pose
-from sim.workspace import Reachability, StrokeRange
-from sim.workspace import check as _check_box
+from sim.workspace import Reachability, StrokeRange, check_extensions
 
 Triple = tuple[float, float, float]
 ModelKind = Literal["linear", "quadratic"]
@@ -72,7 +70,7 @@ def _matrix(value: Any, shape: tuple[int, ...], what: str) -> FloatArray:
 
 def _vectors(values: ArrayLike, what: str) -> FloatArray:
     a = np.asarray(values, dtype=np.float64)
-    if a.shape[-1:] != (3,) or not np.all(np.isfinite(a)):
+    if a.shape[-1:] != (3,) or not np.isfinite(a).all():
         raise ValueError(f"{what} must be finite with shape (..., 3), got {a.shape}")
     return a
 
@@ -293,9 +291,6 @@ def model_from_dict(d: Any) -> LinearModel | QuadraticModel:
     raise ValueError(f"unknown model kind {kind!r}; expected one of {MODEL_KINDS}")
 
 
-_IDENTITY = LinearKinematics(np.eye(3))
-
-
 def check(model: KinematicModel, stroke: StrokeRange, pose: Pose) -> Reachability:
     """Dry-run a pose through the model's exact inverse; name every actuator out of stroke.
 
@@ -308,9 +303,7 @@ def check(model: KinematicModel, stroke: StrokeRange, pose: Pose) -> Reachabilit
     except ValueError:
         lin = model.jacobian_at(np.zeros(3))
         l_um = np.asarray(np.linalg.solve(lin, p), dtype=np.float64)
-    # The stroke comparison is sim.workspace.check's, applied to l through the identity.
-    r = _check_box(_IDENTITY, stroke, Pose(*(float(v) for v in l_um)))
-    return dataclasses.replace(r, pose=Pose(*(float(v) for v in p)))
+    return check_extensions(stroke, Pose(*(float(v) for v in p)), l_um)
 
 
 def feed_forward(model: KinematicModel, pose: ArrayLike, stroke: StrokeRange) -> FloatArray:

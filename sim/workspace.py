@@ -7,10 +7,12 @@ vertices are the images of the box's 8 corners (eq. 3 / eq. 5 applied to the cor
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from sim.linear import LinearKinematics
 from sim.types import FloatArray, Pose
@@ -111,16 +113,24 @@ def check(
     kin: LinearKinematics, stroke: StrokeRange, pose: Pose, tol_um: float = 1e-9
 ) -> Reachability:
     """Inverse map the pose and name every actuator that leaves its stroke."""
-    ext_um = kin.inverse(np.asarray(pose, dtype=np.float64))
+    return check_extensions(stroke, pose, kin.inverse(np.asarray(pose, dtype=np.float64)), tol_um)
+
+
+def check_extensions(
+    stroke: StrokeRange, pose: Pose, l_um: ArrayLike, tol_um: float = 1e-9
+) -> Reachability:
+    """The reachability of a pose whose actuators need ``l_um`` (µm): every extension
+    outside the stroke, by more than tol_um, named with its limit."""
+    e0, e1, e2 = (float(v) for v in np.asarray(l_um, dtype=np.float64).reshape(3))
+    if not (math.isfinite(e0) and math.isfinite(e1) and math.isfinite(e2)):
+        raise ValueError("actuator extensions must be finite")
     violations: list[Violation] = []
-    for i, li in enumerate(ext_um, start=1):
+    for i, li in enumerate((e0, e1, e2), start=1):
         if li > stroke.max_um + tol_um:
-            violations.append(Violation(i, "max", stroke.max_um, float(li)))
+            violations.append(Violation(i, "max", stroke.max_um, li))
         elif li < stroke.min_um - tol_um:
-            violations.append(Violation(i, "min", stroke.min_um, float(li)))
-    return Reachability(
-        pose, (float(ext_um[0]), float(ext_um[1]), float(ext_um[2])), tuple(violations)
-    )
+            violations.append(Violation(i, "min", stroke.min_um, li))
+    return Reachability(pose, (e0, e1, e2), tuple(violations))
 
 
 def section_xy_um(kin: LinearKinematics, stroke: StrokeRange, gamma_urad: float) -> FloatArray:

@@ -14,7 +14,7 @@ from numpy.testing import assert_allclose
 from sim import paper
 from sim.linear import JACOBIAN_NAMES, JacobianName, LinearKinematics
 from sim.types import Pose
-from sim.workspace import StrokeRange, check, extremes, section_xy_um
+from sim.workspace import StrokeRange, check, check_extensions, extremes, section_xy_um
 
 STROKE = StrokeRange(0.0, 10.0)
 EQ5 = LinearKinematics.named("experimental")
@@ -110,6 +110,19 @@ def test_reachability_reports_every_violation_and_the_worst() -> None:
     }
     assert result.limiting is not None
     assert result.limiting.actuator == 2
+
+
+def test_extensions_are_checked_against_the_stroke_as_given() -> None:
+    """A model's dry run hands its own inverse's extensions over: the same verdicts as
+    the linear check's, the tolerance honoured, a non-finite extension refused."""
+    pose = Pose(1.0, 2.0, -300.0)
+    r = check_extensions(STROKE, pose, [10.0 + 5e-10, -0.2, 4.0])
+    assert r.pose == pose
+    assert r.l_um == (10.0 + 5e-10, -0.2, 4.0)
+    assert [(v.actuator, v.limit) for v in r.violations] == [(2, "min")]
+    assert check_extensions(STROKE, pose, np.array([0.0, 10.0, 5.0])).reachable
+    with pytest.raises(ValueError, match="finite"):
+        check_extensions(STROKE, pose, [1.0, math.nan, 2.0])
 
 
 @settings(max_examples=50, deadline=None)
