@@ -129,19 +129,9 @@ def _mix(z: np.uint64) -> np.uint64:
     return z ^ (z >> _U31)
 
 
-def _next_u64(rng: NDArray[np.uint64], i: int) -> np.uint64:
-    z: np.uint64 = rng[i] + _GOLDEN
-    rng[i] = z
-    return _mix(z)
-
-
 def _unit(u: np.uint64) -> float:
     """Uniform on [0, 1) from the top 53 bits."""
     return float(np.int64(u >> _U11)) * _TWO_M53
-
-
-def _uniform(rng: NDArray[np.uint64], i: int) -> float:
-    return _unit(_next_u64(rng, i))
 
 
 def _normal(rng: NDArray[np.uint64], i: int, c: FloatArray) -> float:
@@ -673,9 +663,7 @@ def _jit() -> bool:
 # Callees first: a caller resolves these globals when it is compiled.
 _SCALAR = (
     "_mix",
-    "_next_u64",
     "_unit",
-    "_uniform",
     "_normal_from",
     "_normal",
     "_probe_noise",
