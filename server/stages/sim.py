@@ -106,8 +106,7 @@ class SimStage:
             description="simulated 3RRR stage: 10 kHz PZT servo, strain gauges, eddy probes",
         )
         self._memory_path = memory_path
-        self._memory_written_s = -math.inf
-        self._memory_due_s = -math.inf  # the clock time from which a write may be due
+        self._memory_due_s = -math.inf  # the clock time of the next look at the targets
         self._memory_targets: tuple[float, ...] | None = None
         self._stopped = False  # latched by any thread (a bool's write is atomic), read per tick
         self._stop_pending = False  # set by another thread; the loop thread acts on it
@@ -249,9 +248,9 @@ class SimStage:
         if self._memory_path is None:
             return
         now = time.monotonic()
-        if not (force or now - self._memory_written_s >= _MEMORY_EVERY_S):
-            return  # checked first: most ticks end here, before any rounding
-        self._memory_due_s = now + _MEMORY_EVERY_S  # unchanged or not: checked again then
+        if not (force or now >= self._memory_due_s):
+            return
+        self._memory_due_s = now + _MEMORY_EVERY_S  # unchanged or not: looked at again then
         targets = tuple(round(float(v), 9) for v in self.plant.targets)
         if targets == self._memory_targets:
             return
@@ -262,4 +261,4 @@ class SimStage:
         except OSError as exc:
             log.warning("cannot write the simulated device's memory: %s", exc)
             return
-        self._memory_targets, self._memory_written_s = targets, now
+        self._memory_targets = targets
