@@ -1,4 +1,4 @@
-"""Benchmarks of the backend on loopback; prints figures (targets from issue 4).
+"""Benchmarks of the backend on loopback; prints figures.
 
 1. ``GET /api/state`` latency p50/p99 beside a bare FastAPI endpoint served by the same
    process, requests interleaved (target: ours at most 1.5x the bare one);
@@ -37,8 +37,8 @@ def serve(port: int, data_dir: str) -> None:
     """The console's app plus one bare endpoint, under uvicorn (run in the subprocess)."""
     import uvicorn
 
-    from server.app import create_app
-    from server.settings import Settings
+    from server.common.settings import Settings
+    from server.in_process import create_app
 
     app = create_app(Settings(port=port, data_dir=Path(data_dir), view3d=False))
 
@@ -52,7 +52,7 @@ def serve(port: int, data_dir: str) -> None:
 
 
 def start_server() -> tuple[subprocess.Popen[bytes], str]:
-    from server.testing import free_port
+    from server.web_process.testing import free_port
 
     port = free_port()
     data_dir = tempfile.mkdtemp(prefix="microstage-bench-")

@@ -18,8 +18,8 @@ from typing import Any
 
 from fastapi.testclient import TestClient
 
-from server.app import create_app
-from server.settings import Settings
+from server.common.settings import Settings
+from server.in_process import create_app
 
 DOFS = ("x_um", "y_um", "gamma_urad")
 

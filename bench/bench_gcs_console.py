@@ -30,7 +30,7 @@ import httpx
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from server.testing import free_port  # noqa: E402
+from server.web_process.testing import free_port  # noqa: E402
 
 CLI = [sys.executable, "-c", "import sys; from server.cli import main; sys.exit(main())"]
 FAULTS = ("EMU DROP 1", "EMU DISCONNECT 1", "EMU ERROR 302", "EMU NAN 5", "EMU FREEZE 4")

@@ -25,10 +25,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.bench_gcs import pct, start_emulator, stop_emulator  # noqa: E402
+from server.common.errors import NotConnectedError  # noqa: E402
 from server.gcs import recording  # noqa: E402
-from server.stages import NotConnectedError  # noqa: E402
-from server.stages.gcs import GCSStage  # noqa: E402
-from server.testing import free_port  # noqa: E402
+from server.stage_process.backends.gcs import GCSStage  # noqa: E402
+from server.web_process.testing import free_port  # noqa: E402
 from sim.types import Actuators  # noqa: E402
 
 A = Actuators(2.0, 2.0, 2.0)
@@ -55,10 +55,11 @@ def chunk_ticks(port: int, chunk: int, ticks: int) -> None:
     time.sleep(0.05)
     stage.bind_record(stage.arm_record(), 1)
     stage.exchange(B, 0.0)
-    rec = stage._record
+    rec = stage.records.current()  # the one the last tick armed
     assert rec is not None
     rec.tick_budget_s = math.inf  # a fixed chunk: this measures what N rows cost
-    plain, carrying = [], []
+    plain: list[float] = []
+    carrying: list[float] = []
     t_end = time.monotonic() + 3.5
     while time.monotonic() < t_end or len(carrying) < ticks:
         trips, asked = stage.link.round_trips, rec.read
@@ -84,7 +85,8 @@ def paced(port: int, loop_hz: float, settings: recording.Settings, label: str) -
     stage.exchange(A, 0.0)
     time.sleep(0.1)  # settled at A
     stage.bind_record(stage.arm_record(), 1)
-    rec = stage._record
+    rec = stage.records.current()  # the request, which the next tick arms
+    assert rec is not None
     period = 1.0 / loop_hz
     deadline = time.perf_counter()
     t_on = t_read = None
@@ -98,8 +100,6 @@ def paced(port: int, loop_hz: float, settings: recording.Settings, label: str) -
         r = stage.exchange(B, 0.0)
         tick_times.append(time.perf_counter() - t0)
         ticks += 1
-        rec = stage._record
-        assert rec is not None
         if t_on is None and all(r.on_target) and rec.state != "pending" and ticks > 1:
             t_on = time.perf_counter()
         if rec.state in ("reading", "complete") and t_read is None:

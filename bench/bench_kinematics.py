@@ -1,6 +1,6 @@
 """Speed of the stage model: one exact forward solve, and the linear maps over 1e6 poses.
 
-Targets (issue 2): an exact forward solve in at most 20 µs; the linear forward and inverse
+Targets: an exact forward solve in at most 20 µs; the linear forward and inverse
 maps at 1 million poses per second or more, on one core. Run: ``python bench/bench_kinematics.py``.
 Figures are medians of repeated runs; on a shared machine expect them to vary.
 """

@@ -1,4 +1,4 @@
-"""The page's responsiveness with the software-rendered 3D view (issue 12), as figures.
+"""The page's responsiveness with the software-rendered 3D view, as figures.
 
 Headless Debian Chromium (SwiftShader WebGL) on the console with the simulated stage: a
 50 ms timer's gaps over 5 s and 8 scripted moves from their HTTP answer to the setpoint
@@ -30,9 +30,9 @@ from browser_console import (
 )
 from playwright.sync_api import expect, sync_playwright
 
-from server.app import create_app
-from server.settings import Settings
-from server.testing import serve_in_thread
+from server.common.settings import Settings
+from server.in_process import create_app
+from server.web_process.testing import serve_in_thread
 
 LAG_JS = """ms => new Promise(done => {
   const gaps = []; let last = performance.now();

@@ -1,4 +1,4 @@
-"""Benchmark of the two-process console (issue 8): does web load disturb the loop?
+"""Benchmark of the two-process console: does web load disturb the loop?
 
 Starts ``microstage serve`` (stage process + web process) on loopback, then:
 
@@ -17,9 +17,7 @@ import argparse
 import asyncio
 import os
 import signal
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -31,27 +29,9 @@ import websockets
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from server.testing import free_port  # noqa: E402
+from server.web_process.testing import start_console  # noqa: E402
 
 JUNK = b"{" + b'"x": 1,' * 150_000 + b"}"  # ~1 MB
-
-
-def start() -> tuple[subprocess.Popen[bytes], str]:
-    port = free_port()
-    data = tempfile.mkdtemp(prefix="microstage-bench-")
-    cmd = [sys.executable, "-m", "server.cli", "serve", "--no-3d", "--port", str(port)]
-    proc = subprocess.Popen([*cmd, "--data-dir", data], stdout=subprocess.DEVNULL)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 90
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"{url}/api/health", timeout=1).json()["status"] == "ok":
-                return proc, url
-        except (httpx.TransportError, ValueError, KeyError):
-            pass
-        time.sleep(0.1)
-    proc.kill()
-    raise SystemExit("the console did not come up")
 
 
 def latency(url: str, n: int) -> dict[str, float]:
@@ -183,7 +163,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--requests", type=int, default=2000)
     args = parser.parse_args()
-    proc, url = start()
+    proc, url = start_console()
     try:
         lat = latency(url, args.requests)
         print("GET /api/state vs /api/ping:", {k: round(v, 3) for k, v in lat.items()})

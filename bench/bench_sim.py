@@ -1,4 +1,4 @@
-"""The simulator's three speed targets (issue 11), each as a factor of real time.
+"""The simulator's three speed targets, each as a factor of real time.
 
 1. The kernel: the closed loop (10 kHz plant and inner servo, 1 kHz control law) run
    fused in one compiled call, ``ClosedLoop.run``; target >= 1000x.
@@ -33,14 +33,15 @@ from collections.abc import Callable  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from server.events import EventBus  # noqa: E402
-from server.loop import ControlLoop  # noqa: E402
-from server.stages.sim import SimStage  # noqa: E402
+from server.common.events import EventBus  # noqa: E402
+from server.stage_process.backends.sim import SimStage  # noqa: E402
+from server.stage_process.console import StageConsole  # noqa: E402
+from server.stage_process.loop import ControlLoop  # noqa: E402
 from sim import paper  # noqa: E402
 from sim.controller import Controller  # noqa: E402
 from sim.experiments.random_points import random_points  # noqa: E402
 from sim.kinematics import StageKinematics  # noqa: E402
-from sim.plant import SimulatedStage, kernel  # noqa: E402
+from sim.plant import SimulatedStage, bind  # noqa: E402
 from sim.plant.closed_loop import ClosedLoop  # noqa: E402
 from sim.types import POSE_FIELDS, Pose  # noqa: E402
 
@@ -85,8 +86,12 @@ def tick_us(n: int = 2000) -> tuple[float, float]:
         EventBus(None),
         clock="virtual",
     )
-    loop.set_mode("closed", "bench")
-    loop.request_move(GOAL, "bench")
+    first = loop.open()  # connected, or every tick would return at once, measuring nothing
+    assert first is not None
+    loop.attach(first)
+    console = StageConsole(loop)  # requests and the loop mode are administered beside the loop
+    console.set_mode("closed", "bench")
+    console.request_move(GOAL, "bench")
     loop.advance(0.1)
 
     def once() -> float:
@@ -147,7 +152,7 @@ def _paper(mode: str) -> np.ndarray:
 
 def main() -> None:
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; kernel: "
-          f"{getattr(kernel, 'BACKEND', 'jit')}")  # fmt: skip
+          f"{bind().backend}")  # fmt: skip
     k, k_median = kernel_factor()
     print(
         f"1. kernel, fused closed loop:     {k:7.0f}x real time   (target >= 1000;"

@@ -36,12 +36,12 @@ data_dir() {
 }
 
 # Root only: create the directory and chown what is not the runtime user's yet (a large
-# store already owned is not rewritten at every start). A failure (root-squashed NFS,
-# rootless engine) is left for the unprivileged check below to explain.
+# store already owned is not rewritten at every start), never following a link: a link in
+# a root-owned volume to /etc/passwd must not hand its target over (own_data_dir.py, which
+# refuses, naming it, a directory it cannot own safely). A chown the kernel denies
+# (root-squashed NFS, rootless engine) is left for the unprivileged check below to explain.
 own_data_dir() {
-  mkdir -p "$1" 2>/dev/null || true
-  find "$1" \! -user "$STAGE_UID" -exec chown "$STAGE_UID:$STAGE_GID" {} + 2>/dev/null \
-    || echo "microstage entrypoint: could not chown $1 to $STAGE_UID:$STAGE_GID" >&2
+  python3 -I -S "$(dirname "$0")/own_data_dir.py" "$1" "$STAGE_UID" "$STAGE_GID" || exit 1
 }
 
 refuse_unwritable() {

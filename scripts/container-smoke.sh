@@ -4,10 +4,14 @@
 # vfs storage, chroot isolation, cgroupfs and ulimits below the hard limits, all set in a
 # private containers.conf / storage.conf so that podman-compose inherits them.
 #   1. builds localhost/microstage-console:dev (the real base image cannot be pulled here:
-#      a debootstrap stand-in for python:3.11-slim-bookworm is tagged in its place);
-#   2. runs it on the simulator with a fresh root-owned bind-mounted data directory, checks
-#      that the entrypoint gave it to uid 1000, and that --user 1000 on a root-owned one
-#      is refused with a message naming the path;
+#      a debootstrap stand-in for python:3.11-slim-bookworm is tagged in its place, slimmed
+#      as Debian's slim images are), prints its size and checks that its runtime holds the
+#      compiled plant kernel and no numba, llvmlite, SciPy or C compiler;
+#   2. runs it on the simulator with a fresh root-owned bind-mounted data directory holding
+#      links to /etc/passwd and /usr/local/bin, checks that the entrypoint gave the directory
+#      to uid 1000 and neither link's target, and that --user 1000 on a root-owned one is
+#      refused with a message naming the path; the time from `podman run` to healthy is
+#      printed;
 #   3. runs compose.yaml under podman-compose: the console on the GCS emulator, then the
 #      `sim` profile.
 # Each console is checked for health, token enforcement, a move through the published
@@ -107,9 +111,13 @@ standin_base() {
     debootstrap --variant=minbase --include=python3,python3-pip,python3-venv,ca-certificates \
       bookworm "$ROOTFS" "$MIRROR" >/dev/null
   fi
-  # Behave like the official image: `python` on PATH, and pip may install.
+  # Behave like the official image: `python` on PATH, and pip may install. Like Debian's
+  # slim images it carries no package lists or archives, documentation or translations.
   ln -sf python3 "$ROOTFS/usr/bin/python"
   rm -f "$ROOTFS"/usr/lib/python3.*/EXTERNALLY-MANAGED
+  rm -rf "$ROOTFS"/var/cache/apt/* "$ROOTFS"/var/lib/apt/lists/* "$ROOTFS"/usr/share/doc/* \
+    "$ROOTFS"/usr/share/man/* "$ROOTFS"/usr/share/info/*
+  find "$ROOTFS/usr/share/locale" -mindepth 1 -maxdepth 1 ! -name locale.alias -exec rm -rf {} +
   tar -C "$ROOTFS" -c . | podman import - "$BASE_TAG" >/dev/null
 }
 
@@ -120,22 +128,42 @@ build_image() {
   buildah bud --format docker --layers --pull=never --isolation chroot $BUILD_FLAGS \
     -v /etc/ssl/certs/ca-certificates.crt:/etc/ssl/certs/ca-certificates.crt:ro \
     -t "$IMAGE" . >"$BUILD_LOG" 2>&1 || { tail -30 "$BUILD_LOG" >&2; fail "build"; }
-  echo "   built in $((SECONDS - t0)) s; image size $(podman image inspect --format '{{.Size}}' "$IMAGE" |
-    awk '{printf "%.0f MB", $1 / 1e6}')"
+  echo "   built in $((SECONDS - t0)) s"
+  local size base
+  size=$(podman image inspect --format '{{.Size}}' "$IMAGE")
+  base=$(podman image inspect --format '{{.Size}}' "$BASE_TAG")
+  echo "   image size $((size / 1000000)) MB: the stand-in base $((base / 1000000)) MB," \
+    "ours $(((size - base) / 1000000)) MB"
+}
+
+# The runtime imports the compiled kernel and carries nothing that would compile it.
+check_runtime() {
+  local out
+  echo "== the runtime's contents"
+  out=$(podman run --rm "$IMAGE" python -c '
+import importlib.util as u, shutil
+from sim.plant import SimulatedStage, bind
+SimulatedStage()
+extra = [m for m in ("numba", "llvmlite", "scipy") if u.find_spec(m)] + [
+    c for c in ("cc", "gcc") if shutil.which(c)]
+print(bind().backend, " ".join(extra) or "-")' 2>&1) || fail "the runtime cannot bind the kernel: $out"
+  [ "$out" = "aot -" ] || fail "expected the compiled kernel and nothing to compile it; got: $out"
+  echo "   plant kernel: ahead-of-time extension; numba, llvmlite, scipy, cc: absent"
 }
 
 # --- checks ------------------------------------------------------------------------------
 # Wait until the image's own HEALTHCHECK passes (podman runs it on request: no systemd here).
+# $2: when the container was started ($EPOCHREALTIME), for the time to healthy.
 wait_healthy() {
-  local cid=$1 t0=$SECONDS state
+  local cid=$1 started=${2:-$EPOCHREALTIME} t0=$SECONDS state
   while ((SECONDS - t0 < HEALTH_DEADLINE_S)); do
     state=$(podman inspect --format '{{.State.Status}}' "$cid")
     [ "$state" = running ] || { log_tail "$cid"; fail "container $cid is $state, not running"; }
     if podman healthcheck run "$cid" >/dev/null 2>&1; then
-      echo "   healthy $((SECONDS - t0)) s after start"
+      echo "   healthy $(awk -v a="$started" -v b="$EPOCHREALTIME" 'BEGIN {printf "%.1f", b - a}') s after start"
       return
     fi
-    sleep 0.5
+    sleep 0.2
   done
   log_tail "$cid"
   fail "health never came up within $HEALTH_DEADLINE_S s"
@@ -184,18 +212,23 @@ check_console() {
 
 # --- 1 and 2: a plain run -----------------------------------------------------------------
 run_plain() {
-  local data=$WORK/data refused=$WORK/refused cid t0 out rc
+  local data=$WORK/data refused=$WORK/refused cid t0 out rc owners
   mkdir -m 0755 "$data" "$refused"
   chown 0:0 "$data" "$refused"
+  # The attack on the entrypoint: links, in a root-owned volume, to files of the container.
+  ln -s /etc/passwd "$data/passwd"
+  ln -s /usr/local/bin "$data/bin"
   echo "== run on the simulator, data bind-mounted from a root-owned $data, on 127.0.0.1:$PORT"
-  t0=$SECONDS
+  t0=$EPOCHREALTIME
   cid=$(podman run -d -e MICROSTAGE_TOKEN="$TOKEN" -v "$data:/home/stage/data" \
     -p "127.0.0.1:$PORT:8000" "$IMAGE")
   CONTAINERS+=("$cid")
-  wait_healthy "$cid"
-  echo "   (run to healthy: $((SECONDS - t0)) s)"
+  wait_healthy "$cid" "$t0"
   check_console "http://127.0.0.1:$PORT" sim "$cid"
   [ "$(stat -c %u "$data")" = 1000 ] || fail "the entrypoint left $data owned by $(stat -c %u "$data")"
+  owners=$(podman exec "$cid" stat -c %u /etc/passwd /usr/local/bin | tr '\n' ' ')
+  [ "$owners" = "0 0 " ] || fail "links in the volume handed their targets over: uids $owners"
+  echo "   /etc/passwd and /usr/local/bin, linked from the volume, still root's"
   [ -n "$(ls -A "$data")" ] || fail "nothing was written to the data directory"
   echo "   data directory now uid 1000, holds: $(ls "$data" | tr '\n' ' ')"
   ps_user=$(podman top "$cid" user | awk 'NR == 2 {print $1}')
@@ -248,6 +281,7 @@ run_compose() {
 find_compose
 standin_base
 build_image
+check_runtime
 run_plain
 if [ "${SMOKE_SKIP_GCS:-0}" = 1 ]; then
   echo "== SMOKE_SKIP_GCS=1: the emulator pair is not run"

@@ -2,7 +2,8 @@
 
 ``control_law_step`` is plain Python over float sequences (no numba here).
 ``sim.plant.kernel`` compiles the very same function (ahead of time or with ``numba.njit``)
-for the fused kernel and registers it here (``use_compiled``); ``Controller.update`` then
+for the fused kernel, and binding it (``sim.plant.bind``) registers it here
+(``use_compiled``); ``Controller.update`` then
 calls the compiled one on float64 arrays, and the interpreted one on Python lists in a
 process that never loads the simulator. State, configuration and
 output are flat vectors whose layouts are the ``S_*``, ``C_*`` and ``O_*`` offsets below;
@@ -28,6 +29,21 @@ One update at the outer rate, per DOF (x µm, y µm, γ µrad):
    the tolerance (GCS 0x07000900) for the settling window (0x07000901), with p̂ = J·gauge
    (+ ê in closed loop, a complementary estimate: gauge-fast, probe-accurate) and, in
    closed loop, ê known to a third of the tolerance.
+
+**Streamed reference** (a scan path, ``S_STREAM`` set): instead of the quintic, r(t) is
+given every update with its velocity ṙ and acceleration r̈ (``S_SPOS`` … ``S_SACC``,
+written by ``sim.controller.Controller.stream``), and the feed-forward inverts the
+servo's lag to second order: targets = clip(J⁻¹ (r + m₁ ṙ + m₂ r̈ + c)), where
+1 + m₁ s + m₂ s² is the low-frequency series of the inverse of the servo's transfer
+function (``S_FF1``, ``S_FF2``; zero: no feed-forward). The stage counts as moving, so
+nothing is on target until the stream ends. The estimate (step 2) discounts a reading by
+the change of the motion since the last update instead of the motion itself: along a
+streamed path the stage moves smoothly, and what makes gauge and probes disagree is
+how fast the motion changes (turnarounds, the flexure ringing), while a point-to-point
+move is all change. The correction (step 3) eases at its own rate during a stream
+(``S_KI``): along a path the model error changes all the time, and the correction's lag
+becomes tracking error. With ``S_STREAM`` clear every operation above is the one it was, so
+point-to-point moves are unchanged.
 """
 
 from __future__ import annotations
@@ -69,7 +85,16 @@ S_CORR = 29  # 3: correction c
 S_PREV = 32  # 3: J·gauge at the previous update
 S_WIN = 35  # 3: time inside the tolerance
 S_CLOSED = 38  # 1.0 with the end-effector loop closed
-N_STATE = 39
+# streamed reference, after the point-to-point layout (which it leaves as it was)
+S_STREAM = 39  # 1.0 while the reference is streamed
+S_SPOS = 40  # 3: the streamed reference r
+S_SVEL = 43  # 3: its velocity ṙ (per s)
+S_SACC = 46  # 3: its acceleration r̈ (per s²)
+S_FF1 = 49  # 3: m₁, the feed-forward's gain on ṙ (s)
+S_FF2 = 52  # 3: m₂, its gain on r̈ (s²)
+S_MOVED = 55  # 3: the last update's motion as each DOF sees it (written in every mode)
+S_KI = 58  # the correction's rate during the stream, 1/s
+N_STATE = 59
 # --- output vector ---
 O_TARGETS = 0  # 3: actuator targets, µm
 O_REF = 3  # 3: shaped reference pose
@@ -80,9 +105,9 @@ O_CORR = 15  # 3: correction c
 N_OUT = 18
 
 # ``control_law_step`` compiled by ``sim.plant.kernel`` with scalar readings, registered
-# there at import (``use_compiled``): (state, config, out, g0, g1, g2, has_sensor, p0, p1,
-# p2, dt_s), all vectors float64 arrays. None until then, and in a process that never
-# loads the simulator (a hardware stage process), which runs the interpreted function.
+# by ``sim.plant.bind`` (``use_compiled``): (state, config, out, g0, g1, g2, has_sensor, p0,
+# p1, p2, dt_s), all vectors float64 arrays. None until then, and in a process that never
+# binds the simulator (a hardware stage process), which runs the interpreted function.
 CompiledStep: TypeAlias = Callable[..., None]
 compiled_step: CompiledStep | None = None
 
@@ -116,9 +141,10 @@ def control_law_step(
     st[S_TAU] = t
     dur = st[S_T]
     s = min(t, dur)
-    moving = t < dur - _EPS_S
+    streaming = st[S_STREAM] > 0.5
+    moving = t < dur - _EPS_S or streaming
     closed = st[S_CLOSED] > 0.5 and has_sensor
-    alpha = min(1.0, cfg[C_KI] * dt_s)
+    alpha = min(1.0, (st[S_KI] if streaming else cfg[C_KI]) * dt_s)
     g0, g1, g2 = strain_um[0], strain_um[1], strain_um[2]
     # The actuators' motion since the last update, d = J⁻¹ Δ(J·gauge): it changes every
     # DOF's model error (each gauge curve enters all three rows), not only the DOF moved.
@@ -131,10 +157,13 @@ def control_law_step(
     d1 = cfg[C_JINV + 3] * dm0 + cfg[C_JINV + 4] * dm1 + cfg[C_JINV + 5] * dm2
     d2 = cfg[C_JINV + 6] * dm0 + cfg[C_JINV + 7] * dm1 + cfg[C_JINV + 8] * dm2
     for i in range(3):
-        r = st[S_P0 + i] + s * (
-            st[S_V0 + i]
-            + s * (st[S_A0 + i] + s * (st[S_C3 + i] + s * (st[S_C4 + i] + s * st[S_C5 + i])))
-        )
+        if streaming:
+            r = st[S_SPOS + i]
+        else:
+            r = st[S_P0 + i] + s * (
+                st[S_V0 + i]
+                + s * (st[S_A0 + i] + s * (st[S_C3 + i] + s * (st[S_C4 + i] + s * st[S_C5 + i])))
+            )
         m = m0 if i == 0 else (m1 if i == 1 else m2)
         # Motion as DOF i sees it, its row's terms without their cancellation: a pure x
         # move shifts y's model error too, though J·gauge in y stays put.
@@ -142,8 +171,12 @@ def control_law_step(
         moved = abs(cfg[jr] * d0) + abs(cfg[jr + 1] * d1) + abs(cfg[jr + 2] * d2)
         var = st[S_VAR + i] + cfg[C_Q + i] + cfg[C_DRIFT] * moved * moved
         est = st[S_EST + i]
+        blur = moved
+        if streaming:  # a smooth path: only a change of the motion blurs the readings
+            blur = moved - st[S_MOVED + i]
+        st[S_MOVED + i] = moved
         if has_sensor:  # Kalman update of the model error with this probe reading
-            k = var / (var + cfg[C_R + i] + cfg[C_BLUR] * moved * moved)
+            k = var / (var + cfg[C_R + i] + cfg[C_BLUR] * blur * blur)
             est += k * (sensor_pose[i] - m - est)
             var *= 1.0 - k
             st[S_EST + i] = est
@@ -166,6 +199,10 @@ def control_law_step(
     c0 = out[O_REF] + out[O_CORR]
     c1 = out[O_REF + 1] + out[O_CORR + 1]
     c2 = out[O_REF + 2] + out[O_CORR + 2]
+    if streaming:  # the servo's lag inverted to second order: r + m₁ ṙ + m₂ r̈
+        c0 += st[S_FF1] * st[S_SVEL] + st[S_FF2] * st[S_SACC]
+        c1 += st[S_FF1 + 1] * st[S_SVEL + 1] + st[S_FF2 + 1] * st[S_SACC + 1]
+        c2 += st[S_FF1 + 2] * st[S_SVEL + 2] + st[S_FF2 + 2] * st[S_SACC + 2]
     lo, hi = cfg[C_LO], cfg[C_HI]
     for i in range(3):
         raw = cfg[C_JINV + 3 * i] * c0 + cfg[C_JINV + 3 * i + 1] * c1 + cfg[C_JINV + 3 * i + 2] * c2
@@ -175,7 +212,10 @@ def control_law_step(
 
 
 def reference_state(st: Vector, i: int) -> tuple[float, float, float]:
-    """Position, velocity and acceleration of DOF i's shaped reference now."""
+    """Position, velocity and acceleration of DOF i's reference now: the shaped one, or
+    the streamed one while a stream runs."""
+    if st[S_STREAM] > 0.5:
+        return st[S_SPOS + i], st[S_SVEL + i], st[S_SACC + i]
     s = min(st[S_TAU], st[S_T])
     a0, v0, p0 = st[S_A0 + i], st[S_V0 + i], st[S_P0 + i]
     c3, c4, c5 = st[S_C3 + i], st[S_C4 + i], st[S_C5 + i]
@@ -202,7 +242,8 @@ def plan_move(
     st: MutableVector, goal: Sequence[float], duration_s: float, offset: Sequence[float]
 ) -> None:
     """Start a move to ``goal`` over duration_s from the present reference plus ``offset``
-    (which the caller takes out of the correction, so the command does not jump).
+    (which the caller takes out of the correction, so the command does not jump). A
+    stream running ends here: the move starts from its reference, velocity and acceleration.
 
     The quintic p0 + v0 s + a0 s²/2 + c3 s³ + c4 s⁴ + c5 s⁵ meets (p, v, a) now and
     (goal, 0, 0) at T: the standard boundary-value solution for c3, c4, c5.
@@ -225,6 +266,7 @@ def plan_move(
         st[S_WIN + i] = 0.0
     st[S_T] = max(T, 0.0)
     st[S_TAU] = 0.0
+    st[S_STREAM] = 0.0
 
 
 def initial_state(pose: Sequence[float]) -> list[float]:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -35,8 +35,9 @@ __all__ = [
     "UnreachableError",
 ]
 
-# ``sim.plant.kernel.law_tick``: the law on views of one vector (``Controller.update_into``),
-# registered there at import; None in a process that never loads the simulator.
+# ``sim.plant.kernel._law_tick`` compiled: the law on views of one vector
+# (``Controller.update_into``), registered by ``sim.plant.bind``; None in a process that
+# never binds the simulator.
 CompiledTick = Callable[..., float]
 _compiled_tick: CompiledTick | None = None
 
@@ -98,7 +99,7 @@ class Controller:
     ``state`` is the control law's state vector (``sim.control_law.S_*``); a compiled
     runner may take it and hand it back with ``load_state``. It is a list while the law
     runs interpreted and becomes a float64 array at the first update once the compiled
-    law is registered (``sim.control_law.use_compiled``, done by loading the simulator).
+    law is registered (``sim.control_law.use_compiled``, done by ``sim.plant.bind``).
     """
 
     def __init__(self, config: ControllerConfig | None = None) -> None:
@@ -195,8 +196,72 @@ class Controller:
 
     @property
     def moving(self) -> bool:
-        """True while the shaped reference has not reached the setpoint."""
-        return bool(self.state[law.S_TAU] < self.state[law.S_T] - 1e-12)
+        """True while the shaped reference has not reached the setpoint, or a stream runs."""
+        st = self.state
+        return bool(st[law.S_TAU] < st[law.S_T] - 1e-12 or st[law.S_STREAM] > 0.5)
+
+    @property
+    def streaming(self) -> bool:
+        """True while the reference is streamed (``start_stream`` … ``end_stream``)."""
+        return bool(self.state[law.S_STREAM] > 0.5)
+
+    def start_stream(
+        self,
+        start: Pose,
+        lag_s: Triple = (0.0, 0.0, 0.0),
+        lag2_s2: Triple = (0.0, 0.0, 0.0),
+        correction_per_s: float | None = None,
+    ) -> None:
+        """Follow a reference given per update (``stream``) from ``start``, at rest.
+
+        ``lag_s``, ``lag2_s2`` (per DOF, s and s²) are m₁, m₂ of the inverse-model
+        feed-forward r + m₁ ṙ + m₂ r̈ (``sim.control_law``; zero: none).
+        ``correction_per_s`` is the closed loop's correction rate during the stream (None:
+        the configuration's ``ki_per_s``), refused like the configuration's if the
+        validation model finds it unstable. ``start`` must be the present reference within
+        the on-target tolerance, so the command never jumps; a new setpoint, ``hold`` or
+        ``end_stream`` ends the stream.
+        """
+        if self.moving:
+            raise ValueError("a stream starts at rest: a move or stream is in progress")
+        ki = self.config.ki_per_s
+        if correction_per_s is not None:  # validated as the configuration's rate is
+            ki = replace(self.config, ki_per_s=correction_per_s).ki_per_s
+        ff = [tuple(float(v) for v in lag_s), tuple(float(v) for v in lag2_s2)]
+        if any(len(f) != 3 or not all(math.isfinite(v) for v in f) for f in ff):
+            raise ValueError("lag_s and lag2_s2 must be three finite numbers each")
+        here, tol = self.reference, self.config.tolerance
+        if not all(abs(float(a) - b) <= t for a, b, t in zip(start, here, tol, strict=True)):
+            raise ValueError(
+                f"a stream must start at the reference {tuple(here)}, within the on-target "
+                f"tolerance {tol}; it starts at {tuple(start)}"
+            )
+        st = self.state
+        for i in range(3):
+            st[law.S_SPOS + i] = float(start[i])
+            st[law.S_SVEL + i] = st[law.S_SACC + i] = 0.0
+            st[law.S_FF1 + i], st[law.S_FF2 + i] = ff[0][i], ff[1][i]
+            st[law.S_WIN + i] = 0.0
+        st[law.S_KI] = ki
+        st[law.S_STREAM] = 1.0
+
+    def stream(
+        self, position: Sequence[float], velocity: Sequence[float], acceleration: Sequence[float]
+    ) -> None:
+        """The reference for the next ``update``: position (x µm, y µm, γ µrad), velocity
+        (per s) and acceleration (per s²) of the path at this update's time."""
+        st = self.state
+        if not st[law.S_STREAM] > 0.5:
+            raise ValueError("no stream: call start_stream first")
+        st[law.S_SPOS], st[law.S_SPOS + 1], st[law.S_SPOS + 2] = position
+        st[law.S_SVEL], st[law.S_SVEL + 1], st[law.S_SVEL + 2] = velocity
+        st[law.S_SACC], st[law.S_SACC + 1], st[law.S_SACC + 2] = acceleration
+
+    def end_stream(self) -> None:
+        """Hold at the last streamed reference: the setpoint, and on-target logic again."""
+        if not self.streaming:
+            raise ValueError("no stream to end")
+        self.hold()
 
     def set_mode(self, mode: LoopMode) -> None:
         """Open or close the end-effector loop; the command does not jump either way (the
@@ -205,6 +270,8 @@ class Controller:
             raise ValueError(f"mode must be one of {LOOP_MODES}, got {mode!r}")
         if mode == self.mode:
             return
+        if self.streaming:
+            raise ValueError("the loop cannot be switched during a stream; end it first")
         self.mode = mode
         self.state[law.S_CLOSED] = 1.0 if mode == "closed" else 0.0
         for i in range(3):

@@ -38,6 +38,35 @@ _SCALARS = (
 )
 
 
+# Set by the stage (its stroke, the loop's rate), by a calibration (the Jacobian) or by the
+# plant model the stability check judges against (its servo lag and Jacobian mismatch),
+# never tuned by hand: ``to_dict`` names them, the console refuses them in a change.
+READ_ONLY_FIELDS = frozenset(
+    {"jacobian", "stroke_min_um", "stroke_max_um", "rate_hz", "servo_lag_s", "mismatch_ratio"}
+)
+# What a tuned parameter may be, by physics (units in the names): the probes' noise floor
+# (nm) and a tenth of the stroke bound the tolerance; a move must end within seconds, so
+# the shaping's velocity, acceleration and jerk have floors; filters and windows are at
+# most a second or two. Outside these a value is a typo or an attack, never a tuning.
+TUNABLE_BOUNDS: dict[str, tuple[float, float]] = {
+    "tolerance_x_um": (0.001, 1.0),
+    "tolerance_y_um": (0.001, 1.0),
+    "tolerance_gamma_urad": (0.01, 50.0),
+    "sensor_noise_x_um": (0.0001, 1.0),
+    "sensor_noise_y_um": (0.0001, 1.0),
+    "sensor_noise_gamma_urad": (0.001, 10.0),
+    "settle_window_s": (0.0, 1.0),
+    "ki_per_s": (0.1, 5000.0),
+    "estimator_tau_s": (0.0001, 2.0),
+    "model_drift_ratio": (0.0, 1.0),
+    "motion_blur_ratio": (0.0, 5.0),
+    "move_time_min_s": (0.0, 1.0),
+    "velocity_um_per_s": (1.0, 1e5),
+    "accel_um_per_s2": (10.0, 1e9),
+    "jerk_um_per_s3": (1e3, 1e13),
+}
+
+
 class UnstableConfigError(ValueError):
     """A parameter set whose discrete closed-loop poles are not all inside the unit circle."""
 
@@ -115,6 +144,11 @@ class ControllerConfig:
             if len(values) != 3 or not all(math.isfinite(v) and v > 0 for v in values):
                 raise ValueError(f"{name} must be three finite values > 0")
             object.__setattr__(self, name, values)
+        named = self.to_dict()
+        for key, (lo, hi) in TUNABLE_BOUNDS.items():
+            value = named[key]
+            if not lo <= value <= hi:
+                raise ValueError(f"{key} must be within [{lo:g}, {hi:g}], got {value:g}")
         radius = self.closed_loop_radius()
         if not radius < 1.0:
             raise UnstableConfigError(

@@ -186,6 +186,16 @@ def outline_mm(polygon_um: ArrayLike, k: float) -> FloatArray:
     return np.stack([p, np.roll(p, -1, axis=0)], axis=1)
 
 
+def path_mm(xy_um: ArrayLike, k: float) -> FloatArray:
+    """A scan path (µm, (n, 2), in order) drawn at scale k as open segments (n - 1, 2, 2) mm:
+    the same map from stage µm to scene mm as the outline and the platform."""
+    k = _check_factor(k)
+    p = np.asarray(xy_um, dtype=np.float64).reshape(-1, 2) * (k / _UM_PER_MM)
+    if len(p) < 2:
+        return np.empty((0, 2, 2))
+    return np.stack([p[:-1], p[1:]], axis=1)
+
+
 def ray_to_plane_mm(
     origin: ArrayLike, direction: ArrayLike, z_mm: float = 0.0
 ) -> tuple[float, float] | None:

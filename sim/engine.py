@@ -3,7 +3,7 @@
 A ``StageSession`` is what a lab script has of a stage: command a pose, wait for the
 controller's on-target, let time pass, read the stage, record a stretch of it, switch the
 end-effector loop. The simulator's compiled stepper (``sim.engine_kernel``), the console's
-control loop on any backend (``server.engine_session``: the simulator on the virtual
+control loop on any backend (``server.stage_process.session``: the simulator on the virtual
 clock, the GCS emulator or real hardware in real time) and the stage process's run
 manager all provide it, so Tables II/III, the Figure 5 sweeps, the step response and the
 eq. 5 identification exist once. Time, threads and cancellation live in the session.
@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import numpy as np
 
-from sim.types import FloatArray, Pose
+from sim.types import POSE_FIELDS, FloatArray, Pose
 
 if TYPE_CHECKING:  # sim.calibration is imported by the protocols that fit: Tables II/III
     from numpy.typing import ArrayLike  # and the step response do not load it (~5 ms)
@@ -119,13 +119,20 @@ def _abs_error(a: Pose | None, b: Pose) -> dict[str, float] | None:
 # --- Tables II/III -----------------------------------------------------------------
 
 
+# After on target: the outer loop's estimate settles in ~0.15 s; twice that before reading.
+POINT_SETTLE_S = 0.3
+
+
 @dataclass(frozen=True)
 class PointSettings:
-    """How each point is visited: after ``settle_s`` (the paper's settling time), or, with
-    ``wait_on_target``, once the controller reports on target (at most ``timeout_s``)."""
+    """How each point is visited (section 6's protocol, the same on every clock and stage):
+    once the controller reports on target (at most ``timeout_s``; ONT?, its tolerance for
+    its settling window), then ``settle_s`` more before the one reading. On target alone
+    comes while the model-error estimate still averages the probes (~10 ms after a move;
+    γ off by ~0.25 µrad, twice the paper's closed loop): the dwell lets it converge."""
 
-    settle_s: float = 0.3
-    wait_on_target: bool = False
+    settle_s: float = POINT_SETTLE_S
+    wait_on_target: bool = True
     timeout_s: float = 5.0
 
 
@@ -171,12 +178,20 @@ def visit_points(
     return records
 
 
+def table3_mean(abs_errors: Sequence[Sequence[float]]) -> Pose:
+    """Table III's reduction: the per-DOF mean of absolute errors (x µm, y µm, γ µrad)."""
+    if not abs_errors:
+        raise ValueError("require at least one point")
+    return Pose(*np.mean(np.asarray(abs_errors, dtype=np.float64), axis=0).tolist())
+
+
 def mean_abs_error(records: Sequence[dict[str, Any]], key: str) -> dict[str, float] | None:
-    """Table III: the per-DOF mean of ``key`` ("abs_error" or "true_abs_error")."""
+    """Table III over point records: the mean of ``key`` ("abs_error" or
+    "true_abs_error", dicts by pose field), None when no record has it."""
     rows = [r[key] for r in records if r.get(key) is not None]
     if not rows:
         return None
-    return {f: float(np.mean([e[f] for e in rows])) for f in rows[0]}
+    return table3_mean([[e[f] for f in POSE_FIELDS] for e in rows])._asdict()
 
 
 # --- measured pairs: Figure 5 sweeps and the calibration designs ------------------------

@@ -8,7 +8,8 @@ ray-plane intersection of the probe axis with the rotated target plane; the pose
 back by Newton from the linearised map, and ``ProbeErrors`` lets a simulated device read
 with noise, scale and offset errors that the console's nominal ``ProbeGeometry`` does not
 know about. The server's tick runs the same arithmetic compiled (``sim.plant.kernel``,
-registered by ``use_compiled``); this module stays its reference, equal to the bit.
+registered by ``sim.plant.bind`` through ``use_compiled``); this module stays its
+reference, equal to the bit.
 """
 
 from __future__ import annotations
@@ -23,9 +24,9 @@ import numpy as np
 from sim.types import FloatArray, Pose
 
 Triple = tuple[float, float, float]
-# ``sim.plant.kernel.probe_pose`` (v, gaps_at, pose_at on the packed geometry; 1 when a
-# gap is not finite), registered there at import (``use_compiled``); None until then and
-# in a process that never loads the simulator (a hardware stage process).
+# ``sim.plant.kernel._probe_pose`` compiled (v, gaps_at, pose_at on the packed geometry; 1
+# when a gap is not finite), registered by ``sim.plant.bind`` (``use_compiled``); None
+# until then and in a process that never binds the simulator (a hardware stage process).
 CompiledPose = Callable[[FloatArray, FloatArray, int, int], int]
 compiled_pose: CompiledPose | None = None
 

@@ -1,4 +1,4 @@
-"""The ``microstage`` command line: ``serve`` and ``experiment <name>``.
+"""The ``microstage`` command line: ``serve``, ``experiment <name>``, ``emulate``, ``gcs``.
 
 Adding a command means adding a module: top-level commands are listed in
 ``COMMAND_MODULES``; experiments are the modules of ``server.cli.experiments`` registered,
@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "server.cli.serve",
     "server.cli.health",
     "server.cli.emulate",
+    "server.cli.gcs",
 )
 
 

@@ -1,9 +1,11 @@
-"""``--stage sim|gcs`` for ``microstage experiment``: the session the protocols run on.
+"""``--stage NAME`` for ``microstage experiment``: the session the protocols run on.
 
 ``sim`` (default) is the simulator's compiled stepper, a fresh stage per series as the
-paper's figures assume. ``gcs`` is the console's control loop on the wall clock against a
-PI GCS 2.0 controller at ``--gcs-address`` (``microstage emulate`` or hardware), one stage
-for the whole experiment, commanded through the loop's public API as a run would be.
+paper's figures assume. Any other backend (``gcs``: ``microstage emulate`` or hardware) is
+the console's control loop on the wall clock, built by the stage process's own builder
+(``server.stage_process.console.build_console``) from the data directory, so an experiment
+runs with the calibration and the tuning the console has applied; one stage for the whole
+experiment, commanded through the loop's public API as a run would be.
 """
 
 from __future__ import annotations
@@ -11,40 +13,45 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 
+from server.stage_process.backends import registry as backends
 from sim.engine import StageSession
 
 SessionFactory = Callable[[], StageSession]
+SIMULATOR = "sim"  # the compiled stepper on a virtual clock, not the live console's loop
 
 
 def add_stage_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--stage", choices=("sim", "gcs"), default="sim", help="default sim")
-    parser.add_argument("--gcs-address", metavar="HOST:PORT", help="the GCS controller")
+    backends.add_arguments(parser)
+    parser.set_defaults(stage=SIMULATOR)
+    parser.add_argument(
+        "--data-dir", type=Path, default=Path("data"),
+        help="a live stage: the console's data directory, whose applied calibration and "
+        "saved tuning the experiment uses (default ./data)",
+    )  # fmt: skip
+
+
+def live(args: argparse.Namespace) -> bool:
+    """Whether the experiment runs on a live stage (not the simulator's compiled stepper)."""
+    return bool(args.stage != SIMULATOR)
 
 
 @contextmanager
-def gcs_session(address: str | None) -> Iterator[StageSession]:
-    """A control loop on the wall clock around the GCS stage at ``address``."""
-    from server.engine_session import LoopSession
-    from server.events import EventBus
-    from server.loop import ControlLoop
-    from server.settings import Settings
-    from server.stages import make_stage
-    from sim.controller import Controller, ControllerConfig
-    from sim.kinematics import StageKinematics
+def live_session(args: argparse.Namespace) -> Iterator[StageSession]:
+    """The console's control loop on the wall clock around the stage ``args`` name."""
+    from server.common.events import EventBus
+    from server.common.settings import Settings
+    from server.stage_process.console import build_console
+    from server.stage_process.session import LoopSession
 
-    if not address:
-        raise ValueError("--stage gcs needs --gcs-address HOST:PORT")
-    settings = Settings(stage="gcs", gcs_address=address, view3d=False, realtime=False)
-    config = ControllerConfig()
-    loop = ControlLoop(
-        make_stage(settings), Controller(config), StageKinematics.from_jacobian(config.jacobian),
-        EventBus(None), rate_hz=settings.loop_hz, clock="wall",
-    )  # fmt: skip
-    snap = loop.snapshot()
-    if not snap.connected:
+    settings = Settings(stage=args.stage, data_dir=args.data_dir, view3d=False, realtime=False,
+                        stage_options=backends.options_from_args(args, args.stage))  # fmt: skip
+    backends.options(settings)  # a missing option is named before anything is opened
+    loop = build_console(settings, EventBus(None))
+    if not loop.connect():
         loop.stop()
-        raise ValueError(f"cannot reach the GCS controller at {address}: {snap.fault}")
+        raise ValueError(f"cannot reach the {args.stage} stage: {loop.snapshot().fault}")
     loop.start()
     try:
         yield LoopSession(loop, "cli:experiment")
@@ -55,11 +62,10 @@ def gcs_session(address: str | None) -> Iterator[StageSession]:
 @contextmanager
 def sessions(args: argparse.Namespace) -> Iterator[SessionFactory | None]:
     """None for the simulator (each experiment makes its fresh stages), else a factory
-    returning the one GCS session."""
-    if args.stage == "sim":
-        if args.gcs_address:
-            raise ValueError("--gcs-address needs --stage gcs")
+    returning the one live session."""
+    if not live(args):
+        backends.options_from_args(args, SIMULATOR)  # another backend's flag is an error
         yield None
         return
-    with gcs_session(args.gcs_address) as session:
+    with live_session(args) as session:
         yield lambda: session

@@ -32,6 +32,14 @@ from server.client.models import (
     Violation,
 )
 from server.client.runs import Run, RunPoint, RunSummary
+from server.client.scans import (
+    Scan,
+    ScanLine,
+    ScanRefusedError,
+    ScanRequest,
+    ScanVerification,
+    ScanViolation,
+)
 from server.client.stream import AsyncStateStream, StateStream
 from server.client.sync import Client
 
@@ -59,6 +67,12 @@ __all__ = [
     "RunPoint",
     "RunSummary",
     "RunTimeoutError",
+    "Scan",
+    "ScanLine",
+    "ScanRefusedError",
+    "ScanRequest",
+    "ScanVerification",
+    "ScanViolation",
     "ServerError",
     "State",
     "StateStream",

@@ -151,14 +151,17 @@ def reset() -> Call[Ack]:
     return Call("POST", "/api/reset", _json(Ack.from_json))
 
 
-def start_run(n: int, seed: int, loop: str, settle_timeout_s: float) -> Call[int]:
-    _finite(settle_timeout_s=settle_timeout_s)
+def start_run(
+    n: int, seed: int, loop: str, settle_timeout_s: float, settle_s: float = 0.3
+) -> Call[int]:
+    _finite(settle_timeout_s=settle_timeout_s, settle_s=settle_s)
     body = {
         "kind": "random_points",
         "n": int(n),
         "seed": int(seed),
         "loop": loop,
         "settle_timeout_s": float(settle_timeout_s),
+        "settle_s": float(settle_s),
     }
 
     def run_id(doc: Any) -> int:

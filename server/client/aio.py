@@ -12,19 +12,23 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Callable
 from types import TracebackType
 from typing import Any, TypeVar
 
 import httpx
 
 from server.client import _calls
+from server.client import scans as scan_calls
 from server.client._calls import DEFAULT_URL, Call
 from server.client.errors import RunTimeoutError
 from server.client.models import Ack, Axis, CheckResult, Health, LoopMode, MoveResult, State
 from server.client.runs import Run, RunSummary
+from server.client.scans import Scan, ScanRequest, ScanVerification
 from server.client.stream import AsyncStateStream, ws_url
 
 T = TypeVar("T")
+Finish = Callable[[Call[Any], httpx.Response], Any]
 
 
 class AsyncClient:
@@ -56,7 +60,7 @@ class AsyncClient:
     async def close(self) -> None:
         await self._http.aclose()
 
-    async def _do(self, call: Call[T]) -> T:
+    async def _do(self, call: Call[T], done: Finish = _calls.finish) -> T:
         timeout = httpx.USE_CLIENT_DEFAULT if call.timeout_s is None else call.timeout_s
         try:
             response = await self._http.request(
@@ -64,7 +68,8 @@ class AsyncClient:
             )
         except httpx.TransportError as exc:
             raise _calls.unreachable(call, self.url, exc) from exc
-        return _calls.finish(call, response)
+        result: T = done(call, response)
+        return result
 
     async def health(self) -> Health:
         """Whether the console, its loop and the stage are well."""
@@ -122,10 +127,18 @@ class AsyncClient:
         return await self._do(_calls.reset())
 
     async def start_run(
-        self, n: int = 11, seed: int = 1, loop: str = "both", settle_timeout_s: float = 5.0
+        self,
+        n: int = 11,
+        seed: int = 1,
+        loop: str = "both",
+        settle_timeout_s: float = 5.0,
+        settle_s: float = 0.3,
     ) -> Run:
-        """Start the Tables II/III protocol on ``n`` random points; returns it as it starts."""
-        return await self.run(await self._do(_calls.start_run(n, seed, loop, settle_timeout_s)))
+        """Start the Tables II/III protocol on ``n`` random points, each read ``settle_s``
+        after the controller reports it on target; returns the run as it starts."""
+        return await self.run(
+            await self._do(_calls.start_run(n, seed, loop, settle_timeout_s, settle_s))
+        )
 
     async def runs(self) -> list[RunSummary]:
         """Past and current runs, newest first."""
@@ -157,3 +170,50 @@ class AsyncClient:
     def stream(self, open_timeout_s: float = 10.0) -> AsyncStateStream:
         """The ``/ws`` stream as an async iterator of ``State``; events gather in ``.events``."""
         return AsyncStateStream(ws_url(self.url), self._headers, open_timeout_s)
+
+    # --- scans ---------------------------------------------------------------------
+
+    async def verify_scan(self, request: ScanRequest) -> ScanVerification:
+        """Check a path against the stage's limits, moving nothing: ok, the violations
+        (limit, PZT or axis, where), the time scale that would fit, the worst element."""
+        return await self._do(scan_calls.verify_scan(request), scan_calls.finish_scan)
+
+    async def start_scan(self, request: ScanRequest) -> int:
+        """Verify and start a scan; its id. ``ScanRefusedError`` (409) names what a path
+        breaks; ``RefusedError`` when the stage is held, halted or faulted."""
+        return await self._do(scan_calls.start_scan(request), scan_calls.finish_scan)
+
+    async def scan(self, scan_id: int) -> Scan:
+        """A scan: status, progress, summary and per-line tracking error (µm)."""
+        return await self._do(scan_calls.scan(scan_id))
+
+    async def scans(self) -> list[Scan]:
+        """Past and current scans, newest first (without their lines)."""
+        return await self._do(scan_calls.scans())
+
+    async def stop_scan(self, scan_id: int) -> Ack:
+        """End a scan where it is; the stage holds there."""
+        return await self._do(scan_calls.stop_scan(scan_id))
+
+    async def scan_csv(self, scan_id: int) -> str:
+        """The scan's samples as CSV text (commanded, measured, true pose, targets)."""
+        return await self._do(scan_calls.scan_csv(scan_id))
+
+    async def scan_trace(self, scan_id: int) -> bytes:
+        """The scan as HDF5 bytes (groups samples, segments, trace, controller)."""
+        return await self._do(scan_calls.scan_trace(scan_id))
+
+    async def wait_scan(self, scan_id: int, timeout_s: float = 600.0, poll_s: float = 0.25) -> Scan:
+        """Poll until the scan has ended; ``RunTimeoutError`` past ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        scan = await self.scan(scan_id)
+        while scan.running:
+            if time.monotonic() > deadline:
+                raise RunTimeoutError(f"scan {scan_id} still running after {timeout_s:g} s")
+            await asyncio.sleep(poll_s)
+            scan = await self.scan(scan_id)
+        return scan
+
+    async def run_scan(self, request: ScanRequest, timeout_s: float = 600.0) -> Scan:
+        """Start a scan and wait for its end: the scan, with its lines."""
+        return await self.wait_scan(await self.start_scan(request), timeout_s)

@@ -84,18 +84,23 @@ class Actuators:
     voltage_v: tuple[float, ...]
     true_um: tuple[float, ...] | None
     saturated: tuple[bool, ...]
+    servo_on: tuple[bool, ...] = (True, True, True)  # a console before servo_on: servoing
 
     @classmethod
     def from_json(cls, value: object, what: str = "actuators") -> Actuators:
         doc = obj(value, what)
         true_um = None if doc.get("true_um") is None else floats(doc, "true_um", what)
         saturated = tuple(bool(s) for s in req(doc, "saturated", list, what))
+        servo = doc.get("servo_on", [True, True, True])
+        if not isinstance(servo, list) or len(servo) != 3:
+            raise ProtocolError(f"{what}.servo_on: expected a list of 3 booleans, got {servo!r}")
         return cls(
             floats(doc, "target_um", what),
             floats(doc, "measured_um", what),
             floats(doc, "voltage_v", what),
             true_um,
             saturated,
+            tuple(bool(v) for v in servo),
         )
 
 

@@ -13,6 +13,9 @@ mode (settable, in the configuration) and the overall on-target flag. Readings f
     async with init_devices():
         stage = Microstage("http://127.0.0.1:8000")
     RE(bp.scan([stage], stage.x, -4, 4, 5))
+
+A scan the console follows by itself (streamed, or a controller's wave generator) is the
+flyer ``MicrostageFlyer`` (``server.client.ophyd_flyer``), exported here too.
 """
 
 from __future__ import annotations
@@ -296,4 +299,7 @@ class Microstage(StandardReadable):
         await self._link.close()
 
 
-__all__ = ["LoopMode", "Microstage", "MicrostageAxis"]
+# The hardware-timed scan as a flyer (prepare, kickoff, complete, collect).
+from server.client.ophyd_flyer import MicrostageFlyer, ScanRequest  # noqa: E402
+
+__all__ = ["LoopMode", "Microstage", "MicrostageAxis", "MicrostageFlyer", "ScanRequest"]

@@ -11,19 +11,23 @@ Every call raises a ``server.client.errors`` exception on refusal; the token is 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from types import TracebackType
 from typing import Any, TypeVar
 
 import httpx
 
 from server.client import _calls
+from server.client import scans as scan_calls
 from server.client._calls import DEFAULT_URL, Call
 from server.client.errors import RunTimeoutError
 from server.client.models import Ack, Axis, CheckResult, Health, LoopMode, MoveResult, State
 from server.client.runs import Run, RunSummary
+from server.client.scans import Scan, ScanRequest, ScanVerification
 from server.client.stream import StateStream, ws_url
 
 T = TypeVar("T")
+Finish = Callable[[Call[Any], httpx.Response], Any]
 
 
 class Client:
@@ -55,13 +59,14 @@ class Client:
     def close(self) -> None:
         self._http.close()
 
-    def _do(self, call: Call[T]) -> T:
+    def _do(self, call: Call[T], done: Finish = _calls.finish) -> T:
         timeout = httpx.USE_CLIENT_DEFAULT if call.timeout_s is None else call.timeout_s
         try:
             response = self._http.request(call.method, call.path, json=call.json, timeout=timeout)
         except httpx.TransportError as exc:
             raise _calls.unreachable(call, self.url, exc) from exc
-        return _calls.finish(call, response)
+        result: T = done(call, response)
+        return result
 
     def health(self) -> Health:
         """Whether the console, its loop and the stage are well."""
@@ -117,10 +122,16 @@ class Client:
         return self._do(_calls.reset())
 
     def start_run(
-        self, n: int = 11, seed: int = 1, loop: str = "both", settle_timeout_s: float = 5.0
+        self,
+        n: int = 11,
+        seed: int = 1,
+        loop: str = "both",
+        settle_timeout_s: float = 5.0,
+        settle_s: float = 0.3,
     ) -> Run:
-        """Start the Tables II/III protocol on ``n`` random points; returns it as it starts."""
-        return self.run(self._do(_calls.start_run(n, seed, loop, settle_timeout_s)))
+        """Start the Tables II/III protocol on ``n`` random points, each read ``settle_s``
+        after the controller reports it on target; returns the run as it starts."""
+        return self.run(self._do(_calls.start_run(n, seed, loop, settle_timeout_s, settle_s)))
 
     def runs(self) -> list[RunSummary]:
         """Past and current runs, newest first."""
@@ -152,3 +163,50 @@ class Client:
     def stream(self, open_timeout_s: float = 10.0) -> StateStream:
         """The ``/ws`` stream as an iterator of ``State``; events gather in ``.events``."""
         return StateStream(ws_url(self.url), self._headers, open_timeout_s)
+
+    # --- scans ---------------------------------------------------------------------
+
+    def verify_scan(self, request: ScanRequest) -> ScanVerification:
+        """Check a path against the stage's limits, moving nothing: ok, the violations
+        (limit, PZT or axis, where), the time scale that would fit, the worst element."""
+        return self._do(scan_calls.verify_scan(request), scan_calls.finish_scan)
+
+    def start_scan(self, request: ScanRequest) -> int:
+        """Verify and start a scan; its id. ``ScanRefusedError`` (409) names what a path
+        breaks; ``RefusedError`` when the stage is held, halted or faulted."""
+        return self._do(scan_calls.start_scan(request), scan_calls.finish_scan)
+
+    def scan(self, scan_id: int) -> Scan:
+        """A scan: status, progress, summary and per-line tracking error (µm)."""
+        return self._do(scan_calls.scan(scan_id))
+
+    def scans(self) -> list[Scan]:
+        """Past and current scans, newest first (without their lines)."""
+        return self._do(scan_calls.scans())
+
+    def stop_scan(self, scan_id: int) -> Ack:
+        """End a scan where it is; the stage holds there."""
+        return self._do(scan_calls.stop_scan(scan_id))
+
+    def scan_csv(self, scan_id: int) -> str:
+        """The scan's samples as CSV text (commanded, measured, true pose, targets)."""
+        return self._do(scan_calls.scan_csv(scan_id))
+
+    def scan_trace(self, scan_id: int) -> bytes:
+        """The scan as HDF5 bytes (groups samples, segments, trace, controller)."""
+        return self._do(scan_calls.scan_trace(scan_id))
+
+    def wait_scan(self, scan_id: int, timeout_s: float = 600.0, poll_s: float = 0.25) -> Scan:
+        """Poll until the scan has ended; ``RunTimeoutError`` past ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        scan = self.scan(scan_id)
+        while scan.running:
+            if time.monotonic() > deadline:
+                raise RunTimeoutError(f"scan {scan_id} still running after {timeout_s:g} s")
+            time.sleep(poll_s)
+            scan = self.scan(scan_id)
+        return scan
+
+    def run_scan(self, request: ScanRequest, timeout_s: float = 600.0) -> Scan:
+        """Start a scan and wait for its end: the scan, with its lines."""
+        return self.wait_scan(self.start_scan(request), timeout_s)

@@ -4,41 +4,48 @@
 none: a set command, or a query that failed. Errors follow the controller's rules: one
 stored error code, overwritten by the next, read and cleared by ``ERR?``; an unknown
 command or query answers nothing and stores 2; ``MOV`` checks every axis before it moves
-any (5 servo off, 7 out of limits); ``STP`` and #24 stop and store 10. A query with a bad
-argument answers nothing and stores its error, like an unknown one (our reading where
-GCS.md is open). Axes are ``1``-``3``; input channels ``1``-``3`` are the strain gauges and
-``4``-``6`` the eddy-current probes, read through ``sim.probes`` from the plant's true pose.
+any (5 servo off, 61 AutoZero running, 72 an analog input commands it, 7 out of limits);
+``STP``, ``HLT`` and #24 stop and store 10. A query with a bad argument answers nothing and
+stores its error, like an unknown one (our reading where GCS.md is open). Axes are
+``1``-``3``; input channels ``1``-``3`` are the strain gauges, ``4``-``7`` the analog inputs
+of an ``.xxxA`` model (``server.emulator.inputs``). What varies between firmwares is in
+``Firmware``; the data recorder's commands are in ``server.emulator.recording_commands``.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 
 import numpy as np
 
+from server.emulator import recording_commands, wave_commands
 from server.emulator.faults import Faults, FaultSyntaxError
-from server.emulator.recorder import RecorderError
+from server.emulator.firmware import AXES, PROBE_CHANNELS, Firmware
+from server.emulator.help import hdr_lines, help_lines
+from server.emulator.inputs import Inputs
+from server.emulator.params import (
+    FEEDFORWARD,
+    NOTCH_F,
+    NOTCH_R,
+    SERVO_I,
+    SERVO_P,
+    ParameterError,
+    Parameters,
+)
 from server.emulator.servo import Servo
-from sim.plant import SimulatedStage
+from server.emulator.wavegen import BUSY, WaveError, WaveGenerators
+from server.gcs.params import ON_TARGET_TOLERANCE, SERVO_CYCLE, SETTLE_WINDOW, SLEW_RATE
+from sim.plant import PlantParams, SimulatedStage
 from sim.probes import ProbeErrors, ProbeGeometry
-from sim.types import Pose
 
 log = logging.getLogger(__name__)
-
-AXES = ("1", "2", "3")
-CHANNELS = ("1", "2", "3", "4", "5", "6")
-PROBE_CHANNELS = ("4", "5", "6")
-IDN = "(c)2024 microstage emulator of a Physik Instrumente E-727, E-727, EMU0000001, 0.1.0"
-SERVO_CYCLE = 0x0E000200
-TOLERANCE = 0x07000900
-SETTLE = 0x07000901
-SLEW = 0x07000200
-PROTECTED = frozenset(
-    {SERVO_CYCLE, SLEW, 0x07000300, 0x07000301, 0x07030600, 0x08000100, 0x08000101}
-)
+CHANNELS = Firmware().channels
+IDN = Firmware().identity
+COMMAND_LOG = 100_000  # the lines kept in ``received``
+__all__ = ["AXES", "CHANNELS", "IDN", "PROBE_CHANNELS", "CommandError", "EmulatedController"]
 
 
 class CommandError(Exception):
@@ -47,10 +54,6 @@ class CommandError(Exception):
     def __init__(self, code: int) -> None:
         super().__init__(code)
         self.code = code
-
-
-def _fmt(value: float) -> str:
-    return f"{value:.6e}" if math.isfinite(value) else "nan"
 
 
 def _number(text: str) -> float:
@@ -73,17 +76,16 @@ def _ids(args: list[str], valid: tuple[str, ...]) -> list[str]:
     return args
 
 
-def _pairs(args: list[str]) -> list[tuple[str, str]]:
+def _pairs(args: list[str]) -> list[tuple[int, str]]:
     """``axis value`` pairs of a set command: at least one (26), whole pairs (24), axes (15)."""
     if not args:
         raise CommandError(26)
     if len(args) % 2:
         raise CommandError(24)
     pairs = list(zip(args[::2], args[1::2], strict=True))
-    for axis, _ in pairs:
-        if axis not in AXES:
-            raise CommandError(15)
-    return pairs
+    if any(axis not in AXES for axis, _ in pairs):
+        raise CommandError(15)
+    return [(int(a) - 1, v) for a, v in pairs]
 
 
 class EmulatedController:
@@ -97,57 +99,96 @@ class EmulatedController:
         probe_geometry: ProbeGeometry | None = None,
         probe_errors: ProbeErrors | None = None,
         servo: Servo | None = None,
+        firmware: Firmware | None = None,
     ) -> None:
+        self.firmware = fw = firmware if firmware is not None else Firmware()
         if servo is None:
-            servo = Servo(plant if plant is not None else SimulatedStage(seed=seed))
+            params = PlantParams(servo_rate_hz=fw.servo_rate_hz)
+            servo = Servo(plant if plant is not None else SimulatedStage(params, seed=seed))
         elif plant is not None:
             raise ValueError("give a plant or a servo around one, not both")
         self.servo = servo
-        self.plant = self.servo.plant
+        servo.slew_um_per_s[:] = fw.slew_um_per_ms * 1e3
+        servo.slew_on = [fw.slew_on] * 3
         self.faults = faults if faults is not None else Faults()
-        self.probes = probe_geometry if probe_geometry is not None else ProbeGeometry()
-        self.probe_errors = probe_errors if probe_errors is not None else ProbeErrors()
-        self._rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2])
-        self._last_input: dict[str, float] = {}
+        p = self.plant.params
+        self.params = Parameters(
+            fw,
+            {
+                SERVO_CYCLE: 1.0 / servo.rate_hz,
+                SERVO_P: p.servo_kp_v_per_um,
+                SERVO_I: p.servo_ki_v_per_um_s,
+                FEEDFORWARD: 0.0,
+                NOTCH_F: p.servo_notch_hz,
+                NOTCH_R: p.servo_notch_zeta_zero,
+            },
+        )
+        rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2])
+        self.inputs = Inputs(servo, self.faults, self.params, rng, probe_geometry, probe_errors)
+        self.recorder = recording_commands.Commands(servo.recorder, fw)
+        servo.waves = WaveGenerators(fw.wave_table_points)
+        self.waves = wave_commands.Commands(servo, fw.digits)
+        self.autozero_done = [fw.autozero_done] * 3
+        self._autozero_until = [-math.inf] * 3
         self.error = 0
         self.commands = 0
         self.counts: Counter[str] = Counter()  # commands executed, by mnemonic (#5 as "#5")
+        self.received: deque[str] = deque(maxlen=COMMAND_LOG)  # every command line, in order
         self._queries = self._query_table()
         self._sets = self._set_table()
+        self._apply_parameters()
+        if not fw.servo_on_at_power_up:  # an E-727 powers up in open loop at 0 V
+            self.plant.set_servo(False)
+
+    @property
+    def plant(self) -> SimulatedStage:
+        return self.servo.plant
 
     def _query_table(self) -> dict[str, Callable[[list[str]], list[str]]]:
-        servo, plant = self.servo, self.plant
-        return {
-            "*IDN?": lambda a: [IDN],
+        servo, fw = self.servo, self.firmware
+        tables: dict[str, Callable[[list[str]], list[str]]] = {
+            "*IDN?": lambda a: [fw.identity],
             "ERR?": self._err_q,
             "SAI?": lambda a: list(AXES),
-            "POS?": lambda a: self._per_axis(a, lambda i: plant.gauge[i]),
+            "CSV?": lambda a: ["2.0"],
+            "CCL?": lambda a: ["0"],
+            "TSC?": lambda a: [str(len(fw.channels))],
+            "TPC?": lambda a: [str(len(AXES))],
+            "POS?": self._pos_q,
             "MOV?": lambda a: self._per_axis(a, lambda i: servo.targets[i]),
-            "VOL?": lambda a: self._per_axis(a, lambda i: plant.volts[i]),
-            "TMN?": lambda a: self._per_axis(a, lambda i: plant.stroke.min_um),
-            "TMX?": lambda a: self._per_axis(a, lambda i: plant.stroke.max_um),
+            "VOL?": self._vol_q,
+            "TMN?": lambda a: self._per_axis(a, lambda i: self.plant.stroke.min_um),
+            "TMX?": lambda a: self._per_axis(a, lambda i: self.plant.stroke.max_um),
             "ONT?": lambda a: self._flags(a, lambda i: servo.on_target[i]),
-            "SVO?": lambda a: self._flags(a, lambda i: bool(plant.servo[i] > 0.5)),
+            "SVO?": lambda a: self._flags(a, lambda i: bool(self.plant.servo[i] > 0.5)),
+            "ATZ?": lambda a: self._flags(a, self._autozeroed),
+            "VCO?": lambda a: self._flags(a, lambda i: servo.slew_on[i]),
             "TSP?": self._tsp_q,
             "SPA?": self._spa_q,
-            "RTR?": lambda a: [str(servo.recorder.rate_cycles)],
-            "TNR?": lambda a: [str(len(servo.recorder.tables))],
-            "DRC?": self._drc_q,
-            "DRR?": self._drr_q,
-            "DRL?": self._drl_q,
-            "EMU?": lambda a: self.faults.describe(),
+            "EMU?": lambda a: self.faults.describe(servo.t_s),
+            **self.recorder.queries(self._fmt),
+            **self.waves.queries(),
         }
+        if fw.has_overflow:
+            tables["OVF?"] = lambda a: self._flags(a, self._overflow)
+        if fw.has_help:
+            tables["HLP?"] = lambda a: help_lines(fw)
+        if fw.has_hdr:
+            tables["HDR?"] = lambda a: hdr_lines(fw)
+        return tables
 
     def _set_table(self) -> dict[str, Callable[[list[str]], None]]:
         return {
             "MOV": self._mov,
             "SVO": self._svo,
             "STP": self._stp,
+            "HLT": self._hlt,
             "SPA": self._spa,
-            "DRC": self._drc,
-            "DRT": self._drt,
-            "RTR": self._rtr,
+            "VCO": self._vco,
+            "ATZ": self._atz,
             "EMU": self._emu,
+            **self.recorder.sets(),
+            **self.waves.sets(),
         }
 
     # ----- life -----
@@ -167,9 +208,11 @@ class EmulatedController:
         with self.servo.lock:
             self.commands += 1
             self.counts[mnemonic] += 1
+            self.received.append(line.strip())
             try:
                 return self._dispatch(mnemonic, args)
-            except CommandError as exc:
+            except (CommandError, ParameterError, recording_commands.RefusedError,
+                    WaveError) as exc:  # fmt: skip
                 self.error = exc.code
                 log.debug("%r refused with error %d", line, exc.code)
                 return None
@@ -187,7 +230,8 @@ class EmulatedController:
             if forced:
                 raise CommandError(forced)
         setter(args)
-        self.servo.recorder.on_command(moves=mnemonic == "MOV")
+        if mnemonic != "DRT":  # the DRT that arms a trigger does not fire it
+            self.servo.recorder.on_command(moves=mnemonic == "MOV")
         return None
 
     def execute_byte(self, code: int) -> bytes | None:
@@ -195,118 +239,96 @@ class EmulatedController:
         with self.servo.lock:
             self.commands += 1
             self.counts[f"#{code}"] += 1
+            self.received.append(f"#{code}")
             if code == 5:
                 mask = sum(1 << i for i in range(3) if not self.servo.on_target[i])
                 return f"{mask:X}".encode()
             if code == 7:
                 return bytes([0xB1])
             if code == 9:
-                return b"0"
+                return f"{self.servo.waves.mask:X}".encode()
             if code == 24:
-                self._stop_motion()
+                self._stop_motion(tuple(range(3)))
                 return None
             self.error = 2
             return None
 
-    def _stop_motion(self) -> None:
-        self.servo.hold_here()
+    def _stop_motion(self, axes: tuple[int, ...]) -> None:
+        for i in axes:  # a stop ends the axes' wave generators too
+            self.servo.waves.generators[i].start_cycle = None
+        self.servo.hold_here(axes)
         self.error = 10
 
     # ----- queries -----
+    def _fmt(self, value: float) -> str:
+        return f"{value:.{self.firmware.digits - 1}e}" if math.isfinite(value) else "nan"
+
     def _err_q(self, args: list[str]) -> list[str]:
         code, self.error = self.error, 0
         return [str(code)]
 
     def _per_axis(self, args: list[str], value: Callable[[int], float]) -> list[str]:
-        return [f"{a}={_fmt(float(value(int(a) - 1)))}" for a in _ids(args, AXES)]
+        return [f"{a}={self._fmt(float(value(int(a) - 1)))}" for a in _ids(args, AXES)]
 
     def _flags(self, args: list[str], value: Callable[[int], bool]) -> list[str]:
         return [f"{a}={int(value(int(a) - 1))}" for a in _ids(args, AXES)]
 
+    def _pos_q(self, args: list[str]) -> list[str]:
+        axes = _ids(args, AXES)  # checked before the inputs are read
+        values = self.inputs.positions()
+        return self._per_axis(axes, lambda i: values[i])
+
+    def _vol_q(self, args: list[str]) -> list[str]:
+        axes = _ids(args, AXES)
+        top = self.plant.params.voltage_max_v  # a PZT short of stroke saturates there
+        volts = [min(v, top) for v in self.servo.volts_v.tolist()]
+        return self._per_axis(axes, lambda i: volts[i])
+
+    def _overflow(self, i: int) -> bool:
+        """An amplifier at its rail (or past it, for a PZT that lost stroke)."""
+        p, v = self.plant.params, float(self.servo.volts_v[i])
+        return v >= p.voltage_max_v - 1e-3 or v <= p.voltage_min_v + 1e-3
+
+    def _autozeroed(self, i: int) -> bool:
+        if self.servo.t_s >= self._autozero_until[i] > -math.inf:
+            self.autozero_done[i], self._autozero_until[i] = True, -math.inf
+        return self.autozero_done[i]
+
     def _tsp_q(self, args: list[str]) -> list[str]:
-        channels = _ids(args, CHANNELS)
-        probe = self.probe_errors.read(self.probes, Pose(*self.plant.true_pose_array()), self._rng)
-        out = []
-        for ch in channels:
-            i = int(ch) - 1
-            value = float(self.plant.gauge[i]) if i < 3 else probe[i - 3]
-            if ch in self.faults.frozen:
-                value = self._last_input.setdefault(ch, value)
-            else:
-                self._last_input[ch] = value
-            if ch in self.faults.nan:
-                value = math.nan
-            out.append(f"{ch}={_fmt(value)}")
-        return out
-
-    def _param(self, axis: str, param_text: str) -> int:
-        if axis not in AXES:
-            raise CommandError(15)
-        try:
-            param = int(param_text, 16)
-        except ValueError:
-            raise CommandError(1) from None
-        if param not in (SERVO_CYCLE, TOLERANCE, SETTLE) and param not in PROTECTED:
-            raise CommandError(54)
-        return param
-
-    def _param_value(self, param: int) -> float:
-        p = self.plant.params
-        values = {
-            SERVO_CYCLE: 1.0 / self.servo.rate_hz,
-            TOLERANCE: self.servo.tolerance_um,
-            SETTLE: self.servo.settle_s,
-            SLEW: p.slew_v_per_s,
-            0x07000300: p.servo_kp_v_per_um,
-            0x07000301: p.servo_ki_v_per_um_s,
-        }
-        return values.get(param, 0.0)
+        values = self.inputs.read(_ids(args, self.firmware.channels))
+        return [f"{ch}={self._fmt(v)}" for ch, v in values.items()]
 
     def _spa_q(self, args: list[str]) -> list[str]:
         if len(args) % 2:
             raise CommandError(24)
         if not args:
-            args = [x for a in AXES for p in (SERVO_CYCLE, TOLERANCE, SETTLE) for x in (a, hex(p))]
+            args = [
+                x
+                for a in AXES
+                for p in (SERVO_CYCLE, ON_TARGET_TOLERANCE, SETTLE_WINDOW)
+                for x in (a, hex(p))
+            ]
         out = []
-        for axis, text in zip(args[::2], args[1::2], strict=True):
-            param = self._param(axis, text)
-            out.append(f"{axis} 0x{param:08X}={_fmt(self._param_value(param))}")
+        for item, text in zip(args[::2], args[1::2], strict=True):
+            key = self.params.key(item, text)
+            out.append(f"{self.params.echo(*key, text)}={self._fmt(self.params.get(*key))}")
         return out
-
-    def _drc_q(self, args: list[str]) -> list[str]:
-        rec = self.servo.recorder
-        tables = [str(t) for t in range(1, len(rec.tables) + 1)]
-        out = []
-        for t in _ids(args, tuple(tables)):
-            cfg = rec.tables[int(t) - 1]
-            out.append(f"{t}={cfg.source} {cfg.option}")
-        return out
-
-    def _drl_q(self, args: list[str]) -> list[str]:
-        try:
-            return self.servo.recorder.recorded([int(a) for a in args])
-        except ValueError:
-            raise CommandError(1) from None
-        except RecorderError as exc:
-            raise CommandError(exc.code) from None
-
-    def _drr_q(self, args: list[str]) -> list[str]:
-        if len(args) < 3:
-            raise CommandError(26)
-        try:
-            offset, n, *tables = (int(a) for a in args)
-            return self.servo.recorder.read(offset, n, tables)
-        except ValueError:
-            raise CommandError(1) from None
-        except RecorderError as exc:
-            raise CommandError(exc.code) from None
 
     # ----- set commands -----
+    def _movable(self, i: int) -> None:
+        if self.servo.waves.driving(i):
+            raise CommandError(BUSY)
+        if self.plant.servo[i] < 0.5:
+            raise CommandError(5)
+        if self.servo.t_s < self._autozero_until[i]:
+            raise CommandError(61)
+        if i in self.servo.analog_targets:
+            raise CommandError(72)
+
     def _mov(self, args: list[str]) -> None:
-        pairs = [(int(a) - 1, _number(v)) for a, v in _pairs(args)]
+        pairs = [(i, _number(v)) for i, v in _pairs(args)]
         for i, _ in pairs:
-            if self.plant.servo[i] < 0.5:
-                raise CommandError(5)
+            self._movable(i)
         s = self.plant.stroke
         if any(not s.min_um <= v <= s.max_um for _, v in pairs):
             raise CommandError(7)  # refused whole: no axis moves
@@ -316,9 +338,13 @@ class EmulatedController:
         self.servo.set_targets(targets)
 
     def _svo(self, args: list[str]) -> None:
-        pairs = [(int(a) - 1, v) for a, v in _pairs(args)]
+        pairs = _pairs(args)
+        if self.servo.waves.mask:
+            raise CommandError(BUSY)
         if any(v not in ("0", "1") for _, v in pairs):
             raise CommandError(17)
+        if any(self.servo.t_s < self._autozero_until[i] for i, _ in pairs):
+            raise CommandError(61)
         flags = [bool(self.plant.servo[i] > 0.5) for i in range(3)]
         targets = self.servo.targets.copy()
         s = self.plant.stroke
@@ -326,67 +352,68 @@ class EmulatedController:
             if v == "1" and not flags[i]:  # closing the loop: hold where the axis is
                 targets[i] = min(max(float(self.plant.gauge[i]), s.min_um), s.max_um)
             flags[i] = v == "1"
-        self.servo.set_targets(targets)
-        self.plant.targets = targets.copy()
+        self.servo.set_targets(targets, limited=False)
+        self.plant.targets[:] = targets
         self.plant.set_servo((flags[0], flags[1], flags[2]))
 
     def _stp(self, args: list[str]) -> None:
         if args:
             raise CommandError(24)
-        self._stop_motion()
+        self._stop_motion(tuple(range(3)))
+
+    def _hlt(self, args: list[str]) -> None:
+        """``HLT [axes]``: stop those axes (all when none is named) where they are; 10."""
+        self._stop_motion(tuple(int(a) - 1 for a in _ids(args, AXES)))
+
+    def _vco(self, args: list[str]) -> None:
+        pairs = _pairs(args)
+        if any(v not in ("0", "1") for _, v in pairs):
+            raise CommandError(17)
+        for i, v in pairs:
+            self.servo.slew_on[i] = v == "1"
+
+    def _atz(self, args: list[str]) -> None:
+        """``ATZ [axis low_voltage ...]``: AutoZero, servo off only (79), ``autozero_s`` long;
+        the console never sends it (``ATZ?`` says whether it was done)."""
+        axes = [i for i, _ in _pairs(args)] if args else [0, 1, 2]
+        if any(self.plant.servo[i] > 0.5 for i in axes):
+            raise CommandError(79)
+        for i in axes:
+            self.autozero_done[i] = False
+            self._autozero_until[i] = self.servo.t_s + self.firmware.autozero_s
 
     def _spa(self, args: list[str]) -> None:
         if not args or len(args) % 3:
             raise CommandError(24 if args else 26)
         triples = [
-            (self._param(a, p), _number(v)) for a, p, v in zip(*[iter(args)] * 3, strict=True)
+            (*self.params.key(a, p), _number(v)) for a, p, v in zip(*[iter(args)] * 3, strict=True)
         ]
-        for param, value in triples:
-            if param in PROTECTED:
-                raise CommandError(60)
-            if not value >= 0:
-                raise CommandError(17)
-        for param, value in triples:
-            if param == TOLERANCE:
-                self.servo.tolerance_um = value
-            else:
-                self.servo.settle_s = value
+        self.params.set(triples)
+        self._apply_parameters()
 
-    def _recorder_ints(self, args: list[str], n: int) -> list[int]:
-        if len(args) != n:
-            raise CommandError(26 if len(args) < n else 24)
-        try:
-            return [int(a) for a in args]
-        except ValueError:
-            raise CommandError(1) from None
-
-    def _drc(self, args: list[str]) -> None:
-        if len(args) != 3:
-            raise CommandError(26 if len(args) < 3 else 24)
-        try:
-            self.servo.recorder.configure(int(args[0]), args[1], int(args[2]))
-        except ValueError:
-            raise CommandError(1) from None
-        except RecorderError as exc:
-            raise CommandError(exc.code) from None
-
-    def _drt(self, args: list[str]) -> None:
-        table, trigger, _value = self._recorder_ints(args, 3)
-        try:
-            self.servo.recorder.set_trigger(table, trigger)
-        except RecorderError as exc:
-            raise CommandError(exc.code) from None
-
-    def _rtr(self, args: list[str]) -> None:
-        (cycles,) = self._recorder_ints(args, 1)
-        try:
-            self.servo.recorder.set_rate(cycles)
-        except RecorderError as exc:
-            raise CommandError(exc.code) from None
+    def _apply_parameters(self) -> None:
+        """The servo follows the parameters: tolerance, settling window, slew-rate limit,
+        and the axes an analog input commands."""
+        p, s = self.params, self.servo
+        s.tolerance_um = p.get("1", ON_TARGET_TOLERANCE)
+        s.settle_s = p.get("1", SETTLE_WINDOW)
+        s.slew_um_per_s[:] = [p.get(a, SLEW_RATE) * 1e3 for a in AXES]
+        s.analog_targets = {}
+        for i, axis in enumerate(AXES):
+            channel = p.analog_target(axis)
+            if channel is not None and channel in self.firmware.channels:
+                s.analog_targets[i] = self.inputs.reader(channel)
 
     def _emu(self, args: list[str]) -> None:
+        analog = tuple(c for c in self.firmware.channels if c not in AXES)
         try:
-            self.faults.apply(args, CHANNELS)
+            self.faults.apply(args, self.firmware.channels, self.servo.t_s, analog)
         except FaultSyntaxError as exc:
             raise CommandError(exc.code) from None
+        self.servo.stroke_factor[:] = [self.faults.stroke.get(a, 1.0) for a in AXES]
+        self.servo.set_stiffness(self.faults.stiffness)
+        for axis in self.faults.take_servo_drops():
+            flags = [bool(v > 0.5) for v in self.plant.servo]
+            flags[int(axis) - 1] = False
+            self.plant.set_servo((flags[0], flags[1], flags[2]))
         log.info("fault injection: %s", " ".join(args))

@@ -1,27 +1,33 @@
 """The emulator's TCP server: one client at a time, as an E-7xx controller has it.
 
 A second connection while one is open is accepted and closed at once (the client sees the
-link close rather than a silent socket). Each client gets a reader thread, which splits
-the byte stream into lines and single-byte commands and executes them in the order they
-arrive (so #24 acts at once, and after every command sent before it), and a sender
-thread, which sends the answers through the faults (latency, dropped answers): a slow
-answer delays the answers behind it, never the execution of a stop. The controller's
-state outlives a connection: a client that reconnects finds the targets it left.
+link close rather than a silent socket); with ``Firmware.refuse_reconnect_s`` so is one that
+comes that soon after the last link ended (PIPython issue 8 reports a reconnect right
+after a failed connection failing). A command line longer than the firmware's input
+buffer (``input_line_bytes``) is not executed and stores error 3.
+
+Each client gets a reader thread, which splits the byte stream into lines and single-byte
+commands and executes them in the order they arrive (so #24 acts at once, and after every
+command sent before it), and a sender thread, which sends the answers through the faults
+(latency, dropped answers): a slow answer delays the answers behind it, never the
+execution of a stop. The controller's state outlives a connection: a client that
+reconnects finds the targets it left.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import queue
 import socket
 import threading
+import time
 
 from server.emulator.device import EmulatedController
 from server.gcs.framing import ENCODING, MAX_LINE_BYTES, SINGLE_BYTES
 
 log = logging.getLogger(__name__)
-MAX_COMMAND_BYTES = 1024  # a longer line is refused with error 3
 _EOF = object()
 
 
@@ -37,6 +43,7 @@ class Session:
         self.sock = sock
         self.device = device
         self.closed = threading.Event()
+        self.closed_at = math.inf  # monotonic time the link ended
         self._queue: queue.Queue[object] = queue.Queue()
         self._reader = threading.Thread(target=self._read, name="emulator-reader", daemon=True)
         self._worker = threading.Thread(target=self._work, name="emulator-sender", daemon=True)
@@ -48,6 +55,7 @@ class Session:
     def close(self) -> None:
         if self.closed.is_set():
             return
+        self.closed_at = time.monotonic()
         self.closed.set()
         with contextlib.suppress(OSError):
             self.sock.shutdown(socket.SHUT_RDWR)
@@ -96,7 +104,7 @@ class Session:
         if isinstance(item, int):
             raw = self.device.execute_byte(item)
             return None if raw is None else raw + b"\n"
-        if len(item) > MAX_COMMAND_BYTES:
+        if len(item) > self.device.firmware.input_line_bytes:
             with self.device.servo.lock:
                 self.device.error = 3
             return None
@@ -179,6 +187,11 @@ class EmulatorServer:
                 return
             if self.session is not None and not self.session.closed.is_set():
                 log.warning("refusing a second connection from %s: one client at a time", peer)
+                sock.close()
+                continue
+            wait_s = self.device.firmware.refuse_reconnect_s
+            if self.session is not None and time.monotonic() - self.session.closed_at < wait_s:
+                log.warning("refusing %s: the last link ended less than %g s ago", peer, wait_s)
                 sock.close()
                 continue
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)

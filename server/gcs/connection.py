@@ -20,6 +20,7 @@ import socket
 import threading
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import NoReturn
 
 from server.gcs.errors import AnswerTimeoutError, LinkError, ProtocolError, controller_error
@@ -35,6 +36,9 @@ from server.gcs.framing import (
 log = logging.getLogger(__name__)
 ERR_QUERY = b"ERR?\n"
 _RECV_BYTES = 65_536
+# The most one write of a probe carries: a controller's input buffer is finite (an
+# overrun is error 3 and lost commands) and its size is not published.
+MAX_WRITE_BYTES = 512
 
 
 def parse_address(address: str, default_port: int = 50000) -> tuple[str, int]:
@@ -56,6 +60,34 @@ def parse_address(address: str, default_port: int = 50000) -> tuple[str, int]:
     if not port_text.isdigit() or not 1 <= int(port_text) <= 65535:
         raise ValueError(f"bad port in controller address {address!r}")
     return host, int(port_text)
+
+
+@dataclass(frozen=True)
+class Probed:
+    """A query sent with ``ERR?`` behind it: its answer (None when it got none), the error
+    code ``ERR?`` read after it, and the answer's bytes as they arrived (b"" when none)."""
+
+    command: str
+    lines: tuple[str, ...] | None
+    code: int
+    raw: bytes
+
+    @property
+    def ok(self) -> bool:
+        return self.lines is not None and self.code == 0
+
+
+def _chunks(items: list[bytes], limit: int) -> list[list[bytes]]:
+    """Consecutive runs of ``items`` of at most ``limit`` bytes each (one item at least)."""
+    runs: list[list[bytes]] = []
+    size = limit + 1
+    for item in items:
+        if size + len(item) > limit:
+            runs.append([])
+            size = 0
+        runs[-1].append(item)
+        size += len(item)
+    return runs
 
 
 def _readable(command: bytes) -> str:
@@ -84,6 +116,11 @@ class Connection:
     @property
     def connected(self) -> bool:
         return self._sock is not None
+
+    @property
+    def last_raw(self) -> bytes:
+        """The bytes of the last answer read, as they arrived (the survey keeps them)."""
+        return self._buf.last_raw
 
     def connect(self) -> None:
         """Open the TCP link (TCP_NODELAY, timeouts); raises ``LinkError``."""
@@ -168,6 +205,44 @@ class Connection:
             self._send(payload)
             self.round_trips += 1
             return self._read_answers(sent[0][1], sent[0][0])
+
+    def probe(
+        self, queries: Sequence[bytes], sentinel: bytes, sentinel_answer: Sequence[str]
+    ) -> list[Probed]:
+        """Ask queries that may not exist, pipelined and without waiting out a timeout.
+
+        Each query goes out as ``query, ERR?, sentinel``; the sentinel is a query whose
+        answer is known (``*IDN?``, asked before). A query that answered gives three
+        answers (its own, ``ERR?``'s, the sentinel's), one that did not gives two; the
+        second answer being the sentinel's tells which, since an ``ERR?`` answer (an
+        integer) is never the sentinel's. A stream that fits neither is out of step: the
+        link is closed (``LinkError``). Writes hold at most ``MAX_WRITE_BYTES``, so a long
+        list never overruns a controller's input buffer: a round trip per write."""
+        known = list(sentinel_answer)
+        out: list[Probed] = []
+        for chunk in _chunks([q + ERR_QUERY + sentinel for q in queries], MAX_WRITE_BYTES):
+            asked = queries[len(out) : len(out) + len(chunk)]
+            with self._io_lock:
+                self._send(b"".join(chunk))
+                self.round_trips += 1
+                try:
+                    out += [self._read_probed(q, known) for q in asked]
+                except TimeoutError:
+                    raise self._broken("no answer to a probe within the timeout") from None
+                except ProtocolError as exc:
+                    raise self._broken(str(exc)) from exc
+        return out
+
+    def _read_probed(self, query: bytes, sentinel: list[str]) -> Probed:
+        command = _readable(query) if query[-1:] == b"\n" else f"#{query[0]}"
+        first = self._read_plain_answer()
+        raw = self._buf.last_raw
+        second = self._read_plain_answer()
+        if second == sentinel:  # no answer: the first was ERR?'s
+            return Probed(command, None, parse_int(first[0], "ERR?"), b"")
+        if self._read_plain_answer() != sentinel:
+            raise ProtocolError(f"answers out of step after {command!r}")
+        return Probed(command, tuple(first), parse_int(second[0], "ERR?"), raw)
 
     def query(self, line: bytes) -> list[str]:
         """One query, one answer (its lines)."""

@@ -23,15 +23,20 @@ from server.gcs.framing import (
     parse_int,
     parse_keyed,
 )
+from server.gcs.params import (
+    ON_TARGET_TOLERANCE,
+    SERVO_CYCLE,
+    SETTLE_WINDOW,
+    format_param_id,
+    param_id,
+    parse_spa,
+)
 from server.gcs.recorder import RecordedData, parse_drr
 
 T = TypeVar("T")
 T_co = TypeVar("T_co", covariant=True)
 
-SERVO_CYCLE = "0x0E000200"  # servo update time, s
-ON_TARGET_TOLERANCE = "0x07000900"  # µm
-SETTLE_WINDOW = "0x07000901"  # s
-STOPPED = 10  # the error STP and #24 leave
+STOPPED = 10  # the error STP, HLT and #24 leave
 
 
 @dataclass(frozen=True)
@@ -88,6 +93,21 @@ def travel_max(axes: Sequence[str]) -> Query[dict[str, float]]:
 def voltages(axes: Sequence[str]) -> Query[dict[str, float]]:
     """``VOL?``: the piezo voltage of each output, V."""
     return _per_key("VOL?", axes, parse_float)
+
+
+def overflow(axes: Sequence[str]) -> Query[dict[str, bool]]:
+    """``OVF?``: a sensor or amplifier of the axis out of its range."""
+    return _per_key("OVF?", axes, parse_bool)
+
+
+def autozero_done(axes: Sequence[str]) -> Query[dict[str, bool]]:
+    """``ATZ?``: AutoZero has been run on the axis."""
+    return _per_key("ATZ?", axes, parse_bool)
+
+
+def slew_limited(axes: Sequence[str]) -> Query[dict[str, bool]]:
+    """``VCO?``: the target's slew-rate limiter (0x07000200) acts on the axis."""
+    return _per_key("VCO?", axes, parse_bool)
 
 
 def sensor_values(channels: Sequence[str]) -> Query[dict[str, float]]:
@@ -155,25 +175,25 @@ class Controller:
         """``ERR?``: the stored error code, cleared by reading it."""
         return self.link.error_code()
 
-    # ----- parameters -----
-    def parameters(self, pairs: Sequence[tuple[str, str]]) -> dict[tuple[str, str], str]:
-        """``SPA?``: ``axis param`` pairs (param as ``0x...``) to their values (text)."""
-        args = [x for pair in pairs for x in pair]
-        lines = self.link.query(encode_command("SPA?", args))
-        out: dict[tuple[str, str], str] = {}
-        for line in lines:
-            key, sep, value = line.partition("=")
-            axis, _, param = key.strip().partition(" ")
-            if not sep or not param:
-                raise ProtocolError(f"SPA?: expected 'axis param=value', got {line!r}")
-            out[(axis, param.strip().upper().replace("0X", "0x"))] = value.strip()
-        want = [(a, p.upper().replace("0X", "0x")) for a, p in pairs]
-        if list(out) != want:
-            raise ProtocolError(f"SPA? asked {want}, answered {list(out)}")
-        return out
+    def halt(self, axes: Sequence[str]) -> None:
+        """``HLT``: stop these axes; the error 10 it leaves is read and cleared here."""
+        line = encode_command("HLT", list(axes))
+        code = parse_int(self.link.transact([line, b"ERR?\n"], 1)[0][0], "ERR?")
+        if code not in (0, STOPPED):
+            raise controller_error(code, line.decode("cp1252").strip())
 
-    def parameter_float(self, axis: str, param: str) -> float:
-        value = self.parameters([(axis, param)])[(axis, param.upper().replace("0X", "0x"))]
+    # ----- parameters -----
+    def parameters(self, pairs: Sequence[tuple[str, int | str]]) -> dict[tuple[str, int], str]:
+        """``SPA?``: ``item param`` pairs to their values (text), keyed by the id as a
+        number: the controller's echo of an id is compared by value, not spelling."""
+        asked = [
+            (item, param if isinstance(param, int) else param_id(param)) for item, param in pairs
+        ]
+        args = [x for item, param in asked for x in (item, format_param_id(param))]
+        return parse_spa(self.link.query(encode_command("SPA?", args)), asked)
+
+    def parameter_float(self, axis: str, param: int | str) -> float:
+        (value,) = self.parameters([(axis, param)]).values()
         return parse_float(value, f"SPA? {axis} {param}")
 
     def servo_cycle_s(self, axis: str = "1") -> float:

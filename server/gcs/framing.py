@@ -25,6 +25,9 @@ SINGLE_BYTES = frozenset({MOVING_BYTE, READY_BYTE, WAVE_BYTE, STOP_BYTE})
 READY = 0xB1
 BUSY = 0xB0
 MAX_LINE_BYTES = 65_536  # longer than any answer of ours: a runaway stream, not a reply
+# All the lines of one answer: the largest we ask for (a recorder chunk, the help text) is
+# tens of kB; a controller that keeps sending continuation lines is broken, not verbose.
+MAX_ANSWER_BYTES = 4 * 1024 * 1024
 
 
 def format_number(value: float) -> str:
@@ -51,6 +54,8 @@ class AnswerBuffer:
     def __init__(self) -> None:
         self._buf = bytearray()
         self._lines: list[bytes] = []
+        self._held = 0  # bytes of the unfinished answer's complete lines
+        self.last_raw = b""  # the bytes of the last answer given back, as received
 
     def feed(self, data: bytes) -> None:
         self._buf += data
@@ -58,6 +63,7 @@ class AnswerBuffer:
     def clear(self) -> None:
         self._buf.clear()
         self._lines.clear()
+        self._held = 0
 
     def pending(self) -> bool:
         """True when bytes of an unfinished answer are held."""
@@ -74,8 +80,13 @@ class AnswerBuffer:
             line = bytes(self._buf[: end + 1])
             del self._buf[: end + 1]
             self._lines.append(line)
+            self._held += len(line)
+            if self._held > MAX_ANSWER_BYTES:
+                self.clear()
+                raise ProtocolError(f"an answer longer than {MAX_ANSWER_BYTES} bytes")
             if not line.endswith(CONTINUATION):
-                raw, self._lines = self._lines, []
+                raw, self._lines, self._held = self._lines, [], 0
+                self.last_raw = b"".join(raw)
                 return [r[:-1].decode(ENCODING, errors="replace").rstrip(" ") for r in raw]
 
     def next_raw_line(self) -> bytes | None:

@@ -4,13 +4,14 @@ No I/O here: the backend asks a ``Recording`` for the lines to add to a tick's w
 hands it the answers, so arming and reading never cost a transaction of their own.
 
 - Arming goes in the write that carries the move's ``MOV``, before it: ``DRC`` per table,
-  ``RTR``, ``DRT 0 1 0`` (trigger 1, on the next position-changing command), then ``ERR?``
-  so a refused recorder setting fails the record, never the move. Trigger 1 makes the
-  ``MOV`` itself start the record, at the servo cycle the target changed, however the
-  controller interleaves parsing with its servo; trigger 4 (at once) would start at the
-  ``DRT`` line instead, an unknown few cycles earlier. When no ``MOV`` goes out within a
-  few ticks of the move's admission (it commanded no change, or a stop latched), it arms
-  with trigger 4.
+  ``RTR``, ``DRT 0 <trigger> 0``, then ``ERR?`` so a refused recorder setting fails the
+  record, never the move. The trigger is chosen at connect from ``HDR?``
+  (``server.gcs.firmware.choose_trigger``): 6 (the next position-changing command, once)
+  makes the ``MOV`` itself start the record, at the servo cycle the target changed; 4 (at
+  once) starts it at the ``DRT`` line, a few lines before that ``MOV``. Trigger 1 would
+  restart the record at the ``MOV`` of every later tick and is never used. When no
+  ``MOV`` goes out within a few ticks of the move's admission (it commanded no change, or
+  a stop latched), it arms with trigger 4.
 - The record's length: from that command to the first tick whose ``ONT?`` is true on all
   axes, plus a margin, at most ``longest_s`` (as the console recorder cuts a move). Only
   ticks after the move's own targets went out count (the commanded targets within
@@ -33,20 +34,22 @@ from dataclasses import dataclass
 import numpy as np
 
 from server.gcs.errors import GCSError, ProtocolError, error_text
+from server.gcs.firmware import (
+    OPTION_COMMANDED,
+    OPTION_GAUGE,
+    OPTION_VOLTAGE,
+    TRIGGER_AT_ONCE,
+    TRIGGER_NEXT_MOVE,
+)
 from server.gcs.framing import encode_command, parse_int, parse_keyed
 from server.gcs.recorder import parse_drr
 from sim.types import FloatArray
 
-OPTION_GAUGE = 2  # DRC record options (GCS.md): actual position
-OPTION_VOLTAGE = 7  # piezo voltage
-OPTION_COMMANDED = 1  # commanded position
 # Whole signals (all three axes) in this order, as many as the controller's tables hold:
 # the gauge is the step response itself, the voltage shows saturation the console cannot
 # see between its ticks, and the commanded position the console already knows it sent.
 SIGNALS = (("gauge", OPTION_GAUGE, "um"), ("voltage", OPTION_VOLTAGE, "v"),
            ("commanded", OPTION_COMMANDED, "um"))  # fmt: skip
-TRIGGER_ON_MOVE = 1
-TRIGGER_AT_ONCE = 4
 STOPPED = 10
 ERR_LINE = b"ERR?\n"
 REACHED_UM = 1.0  # commanded targets this close to the move's: its command has gone out
@@ -64,10 +67,15 @@ class Table:
     name: str
 
 
-def plan_tables(axes: tuple[str, ...], n_tables: int) -> tuple[Table, ...]:
-    """The tables to record, whole signals in ``SIGNALS`` order while they fit."""
+def plan_tables(
+    axes: tuple[str, ...], n_tables: int, options: frozenset[int] | None = None
+) -> tuple[Table, ...]:
+    """The tables to record, whole signals in ``SIGNALS`` order while they fit, of the
+    record ``options`` the firmware has (all of ``SIGNALS`` when not given)."""
     out: list[Table] = []
     for signal, option, unit in SIGNALS:
+        if options is not None and option not in options:
+            continue
         if len(out) + len(axes) > n_tables:
             break
         for k, axis in enumerate(axes, start=1):
@@ -79,7 +87,7 @@ def plan_tables(axes: tuple[str, ...], n_tables: int) -> tuple[Table, ...]:
 class Settings:
     """How a record is taken: rate, length, chunking, and how long arming may wait."""
 
-    rate_cycles: int = 1  # RTR: a point every servo cycle
+    rate_cycles: int | None = None  # RTR; None: planned from TNR? and the servo cycle
     chunk_points: int = 64  # rows per DRR? at most (one per tick)
     min_chunk_points: int = 8  # and at least, however slow the chunk ticks are
     margin_s: float = 0.02  # past on target, as the console recorder's move trace
@@ -99,9 +107,15 @@ class Recording:
         servo_rate_hz: float,
         settings: Settings,
         tick_budget_s: float = math.inf,
+        trigger: int = TRIGGER_NEXT_MOVE,
+        rate_cycles: int = 1,
     ) -> None:
         if not tables:
             raise ValueError("a recording needs at least one table")
+        if not rate_cycles >= 1:
+            raise ValueError("require rate_cycles >= 1")
+        self.trigger = trigger  # armed with the move's MOV (6, or 4 just before it)
+        self.rate_cycles = rate_cycles  # RTR: a point every rate_cycles servo cycles
         # A tick carrying a chunk that takes longer than the budget halves the chunk; one
         # under half of it doubles it again (up to chunk_points): a tick with a chunk
         # stays within the loop's period on a controller whose DRR? speed nobody measured.
@@ -110,7 +124,7 @@ class Recording:
         self.ticket = next(_tickets)
         self.tables = tables
         self.settings = settings
-        self.expected_rate_hz = servo_rate_hz / settings.rate_cycles
+        self.expected_rate_hz = servo_rate_hz / rate_cycles
         self.lock = threading.Lock()
         self.move_id: int | None = None
         self.targets_um: tuple[float, float, float] | None = None  # the move's feed-forward
@@ -170,9 +184,9 @@ class Recording:
         if not with_move and self._ticks_waited <= self.settings.arm_within_ticks:
             return []
         self._arming = True
-        trigger = TRIGGER_ON_MOVE if with_move else TRIGGER_AT_ONCE
+        trigger = self.trigger if with_move else TRIGGER_AT_ONCE
         lines = [encode_command("DRC", [t.number, t.axis, t.option]) for t in self.tables]
-        lines.append(encode_command("RTR", [self.settings.rate_cycles]))
+        lines.append(encode_command("RTR", [self.rate_cycles]))
         lines.append(encode_command("DRT", [0, trigger, 0]))
         return [*lines, ERR_LINE]
 

@@ -64,7 +64,7 @@ class Servo:
 
 def default_servos(p: PlantParams | None = None) -> tuple[Servo, ...]:
     """The servo now (notched integral), the same integral without the notch, and the
-    servo before issue 11 (PI, Kp 2 V/µm, Ki 4000 V/(µm s), no notch)."""
+    first servo, a PI (Kp 2 V/µm, Ki 4000 V/(µm s), no notch)."""
     b = p if p is not None else PlantParams()
     now = Servo(
         f"now: Ki {b.servo_ki_v_per_um_s:g}, notch {b.servo_notch_hz:g} Hz",

@@ -16,14 +16,21 @@ import numpy as np
 
 from sim import paper
 from sim.controller import ControllerConfig, LoopMode
-from sim.engine import PointSettings, PoseMap, StageSession, visit_points
+from sim.engine import (
+    POINT_SETTLE_S,
+    PointSettings,
+    PoseMap,
+    StageSession,
+    table3_mean,
+    visit_points,
+)
 from sim.engine_kernel import KernelSession
 from sim.linear import LinearKinematics
 from sim.plant import DEFAULT_STROKE, PlantParams
 from sim.types import POSE_FIELDS, FloatArray, Pose
 from sim.workspace import StrokeRange
 
-DEFAULT_SETTLE_S = 0.3  # the outer PI settles in ~0.15 s; twice that before reading
+DEFAULT_SETTLE_S = POINT_SETTLE_S
 
 
 def draw_points(
@@ -83,10 +90,9 @@ def summarize(points: Sequence[PointResult]) -> LoopSummary:
     """Per-DOF means of |measured − desired| and |true − desired| (µm, µm, µrad)."""
     if not points:
         raise ValueError("no points to summarize")
-    meas = np.mean([p.abs_error for p in points], axis=0)
     errors = [e for e in (p.true_abs_error for p in points) if e is not None]
-    truth = Pose(*np.mean(errors, axis=0).tolist()) if len(errors) == len(points) else None
-    return LoopSummary(tuple(points), Pose(*meas.tolist()), truth)
+    truth = table3_mean(errors) if len(errors) == len(points) else None
+    return LoopSummary(tuple(points), table3_mean([p.abs_error for p in points]), truth)
 
 
 def run_loop(

@@ -7,12 +7,13 @@ The plant crosses the boundary as two flat float64 vectors, its state (offsets `
 unboxes each array argument of a call from Python for ~60 ns and each ``reshape`` costs
 ~30 ns, which at 1 kHz ticks is most of the budget. ``advance_packed`` (one outer tick of
 the plant, readings included), ``loop_run`` (``sim.control_law`` and the plant fused, for
-``sim.plant.fused``) and ``readings_packed`` are the entry points, compiled ahead of
+``sim.plant.fused``) and ``readings_packed`` are the entry points. Importing this
+module compiles nothing: ``sim.plant.binding.bind()`` returns them compiled, ahead of
 time (``sim.plant.aot``: a small extension, no numba import at run time) or else by
-numba's JIT (``cache=True``), else plain Python. The noise is drawn inside: two
+numba's JIT (``cache=True``), never as plain Python. The noise is drawn inside: two
 SplitMix64 streams (gauges, probes; their states in a uint64 vector the stage owns) and
 a 256-layer ziggurat for the normal deviates, ~4 ns a draw. The numpy
-references are ``sim.plant.reference.servo_run_reference`` (through ``servo_run``) and
+references are ``sim.plant.reference.servo_run_reference`` (``Kernel.servo_run``) and
 ``sim.plant.mechanics.pose_from_lever``; tests hold each pair together.
 
 One servo period, in order (sample, compute, actuate: a one-period delay as on the DSP):
@@ -30,19 +31,14 @@ One servo period, in order (sample, compute, actuate: a one-period delay as on t
 from __future__ import annotations
 
 import functools
-import hashlib
-import logging
 import math
 from collections.abc import Callable
-from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
-from sim import control_law, controller, probes
+from sim import control_law
 from sim.types import FloatArray
-
-_log = logging.getLogger(__name__)
 
 # Order of the scalars in the ``pars`` vector.
 PARS = (
@@ -340,9 +336,9 @@ def _advance_packed(
 _law_step = control_law.control_law_step
 # numba caches a function by its own file and bytecode only: the fused loop inlines the
 # control law from another file, so a digest of that file rides in its closure, and
-# numba's cache key (which hashes closure contents) changes with the law's source.
-with open(control_law.__file__, "rb") as _law_source:  # open, not pathlib: an import less
-    _LAW_DIGEST = hashlib.sha256(_law_source.read()).hexdigest()
+# numba's cache key (which hashes closure contents) changes with the law's source. The
+# interpreted closures carry a placeholder; ``_jit`` makes them again with the digest.
+_INTERPRETED = "interpreted"
 
 
 def _make_loop_run(law_digest: str) -> Callable[..., None]:
@@ -379,7 +375,7 @@ def _make_loop_run(law_digest: str) -> Callable[..., None]:
     return _loop_run_scalar
 
 
-_loop_run_scalar = _make_loop_run(_LAW_DIGEST)
+_loop_run_scalar = _make_loop_run(_INTERPRETED)
 
 
 def _make_law_update(law_digest: str) -> Callable[..., None]:
@@ -409,10 +405,11 @@ def _make_law_update(law_digest: str) -> Callable[..., None]:
     return _law_update
 
 
-_law_update = _make_law_update(_LAW_DIGEST)
+_law_update = _make_law_update(_INTERPRETED)
 
 
 def _servo_run_scalar(
+    servo: Callable[..., None],
     n_steps: int,
     targets_um: FloatArray,
     servo_on: FloatArray,
@@ -429,8 +426,8 @@ def _servo_run_scalar(
     thresholds_v: FloatArray,
     pars: FloatArray,
 ) -> None:
-    """``_servo_steps`` on separate arrays, in place, with the gauge noise as an
-    (n_steps, 3) array in µm: the form of ``reference.servo_run_reference``, for tests."""
+    """``servo`` (a bound ``_servo_steps``) on separate arrays, in place, with the gauge
+    noise as an (n_steps, 3) array in µm: the form of ``reference.servo_run_reference``."""
     n_ops = thresholds_v.shape[0]
     s = np.zeros(PLAY + 3 * n_ops)
     c = np.zeros(THRESH + n_ops)
@@ -442,14 +439,15 @@ def _servo_run_scalar(
     c[STRAIN_UM], c[NOPS] = 1.0, n_ops
     c[PARS_AT:THRESH], c[THRESH:] = pars, thresholds_v
     noise = np.ascontiguousarray(noise_um, dtype=np.float64).ravel()
-    servo_steps(n_steps, s, c, np.zeros(2, dtype=np.uint64), noise)
+    servo(n_steps, s, c, np.zeros(2, dtype=np.uint64), noise)
     for at, a in parts:
         a[...] = s[at : at + a.size].reshape(a.shape)
     play[...] = s[PLAY:].reshape(play.shape)
 
 
 # ======================================================================================
-# --- the server's per-tick path (``server.loop``): probes and the law on one vector ---
+# --- the server's per-tick path (``server.stage_process.loop``): probes and the law on one
+# vector ---
 # ``ControlLoop.step`` keeps one tick's numbers in one float64 vector; these write into it
 # at offsets, so a tick builds no Python objects. The probe model's reference is
 # ``sim.probes`` (scalar Python): the same arithmetic in the same order, compiled without
@@ -592,7 +590,7 @@ def _make_law_tick(law_digest: str) -> Callable[..., float]:
     return _law_tick
 
 
-_law_tick = _make_law_tick(_LAW_DIGEST)
+_law_tick = _make_law_tick(_INTERPRETED)
 # ======================================================================================
 
 
@@ -618,111 +616,3 @@ SIGNATURES = {
     ),
     "_law_tick": f"float64({_V}, {_V}, {_V}, int64, int64, boolean, float64, int64)",
 }
-
-
-def _compile() -> str:
-    """Bind the entry points to compiled code: the ahead-of-time extension when it can
-    be had (``sim.plant.aot``: no numba import at run time), else numba's JIT. Returns
-    "aot", "jit" or "" (plain Python: no numba)."""
-    from sim.plant import aot
-
-    ext = aot.load()
-    if ext is not None:
-        g = globals()
-        for name in SIGNATURES:
-            g[name] = getattr(ext, name)
-        return "aot"
-    return "jit" if _jit() else ""
-
-
-def _jit() -> bool:
-    """Replace the scalar functions by their numba versions, callees first, in place:
-    callers resolve these module globals when they are first compiled."""
-    try:
-        import numba
-    except ImportError:  # pragma: no cover - numba is a declared dependency
-        return False
-    g = globals()
-    cache = True
-    for name in _SCALAR:
-        # Helpers are inlined into their callers at numba's IR level: a call between
-        # compiled functions marshals every array argument.
-        inline: Literal["never", "always"] = "never" if name in _ENTRY_POINTS else "always"
-        # The plant's arithmetic may be reassociated (2x faster, differences at 1e-16);
-        # the control law must not, so that the compiled law equals the interpreted one.
-        fast = name not in _EXACT
-        try:
-            g[name] = numba.njit(cache=cache, nogil=True, inline=inline, fastmath=fast)(g[name])
-        except RuntimeError as exc:  # no writable cache directory: compile every run
-            _log.warning("numba cannot cache the plant kernels (%s); set NUMBA_CACHE_DIR", exc)
-            cache = False
-            g[name] = numba.njit(cache=False, nogil=True, inline=inline, fastmath=fast)(g[name])
-    return True
-
-
-# Callees first: a caller resolves these globals when it is compiled.
-_SCALAR = (
-    "_mix",
-    "_unit",
-    "_normal_from",
-    "_normal",
-    "_probe_noise",
-    "_tip_free",
-    "_servo_steps",
-    "_true_pose",
-    "_readings_packed",
-    "_advance_packed",
-    "_law_step",
-    "_loop_run_scalar",
-    "_law_update",
-    "_probe_gap",
-    "_probe_gaps",
-    "_probe_read",
-    "_probe_solve",
-    "_probe_pose",
-    "_sim_exchange",
-    "_law_tick",
-)
-# Called from Python, or the plant's part of the fused loop (which keeps its fastmath
-# there as a call of its own): compiled as functions of their own and inlined nowhere.
-_ENTRY_POINTS = (
-    "_probe_noise",
-    "_servo_steps",
-    "_true_pose",
-    "_readings_packed",
-    "_advance_packed",
-    "_loop_run_scalar",
-    "_law_update",
-    "_probe_gaps",
-    "_probe_read",
-    "_probe_pose",
-    "_sim_exchange",
-    "_law_tick",
-)
-_EXACT: tuple[str, ...] = ("_law_step", "_loop_run_scalar", "_law_update")
-# The per-tick path: exact, so that it equals its references (``sim.probes``, the law).
-_EXACT += ("_probe_gap", "_probe_gaps", "_probe_read", "_probe_solve", "_probe_pose")
-_EXACT += ("_sim_exchange", "_law_tick")
-BACKEND = _compile()
-COMPILED = BACKEND != ""
-servo_steps: Callable[..., None] = globals()["_servo_steps"]
-probe_noise: Callable[..., None] = globals()["_probe_noise"]
-servo_run = _servo_run_scalar
-readings_packed: Callable[..., None] = globals()["_readings_packed"]
-advance_packed: Callable[..., None] = globals()["_advance_packed"]
-loop_run: Callable[..., None] = globals()["_loop_run_scalar"]
-# The control law as compiled into ``loop_run`` (tests hold it to the interpreted one).
-law_step: Callable[..., None] = globals()["_law_step"]
-law_update: Callable[..., None] = globals()["_law_update"]
-if COMPILED:  # Controller.update runs the compiled law from now on, in this process
-    control_law.use_compiled(law_update)
-
-# --- the server's per-tick path: bound here, registered with their Python owners ---
-probe_gaps: Callable[..., None] = globals()["_probe_gaps"]
-probe_read: Callable[..., None] = globals()["_probe_read"]
-probe_pose: Callable[..., int] = globals()["_probe_pose"]
-sim_exchange: Callable[..., int] = globals()["_sim_exchange"]
-law_tick: Callable[..., float] = globals()["_law_tick"]
-if COMPILED:  # ProbeGeometry and Controller take their per-tick paths compiled from now on
-    probes.use_compiled(probe_pose)
-    controller.use_compiled_tick(law_tick)

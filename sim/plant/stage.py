@@ -19,6 +19,7 @@ import numpy as np
 
 from sim import control_law, filters
 from sim.plant import kernel
+from sim.plant.binding import bind
 from sim.plant.mechanics import Mechanism, build_mechanism
 from sim.plant.params import PlantParams
 from sim.types import FloatArray, Pose
@@ -150,6 +151,7 @@ class SimulatedStage:
         streams = np.random.SeedSequence(seed).spawn(2)
         self._rng = np.array([q.generate_state(1, np.uint64)[0] for q in streams])
         self._out = np.zeros(kernel.N_READ)  # scratch for the readings vector
+        self._k = bind()  # the compiled kernel, loaded (or compiled) once per process
         self.reset()
         self._warm_up()
 
@@ -157,13 +159,13 @@ class SimulatedStage:
         """Call each compiled kernel once on scratch state, so that loading (or compiling)
         them happens here and not in the first tick of a real-time loop."""
         state, rng = self._state.copy(), self._rng.copy()
-        kernel.advance_packed(1, state, self._const, rng, np.zeros(kernel.N_READ), 0.0, 0.0, 0.0)
+        self._k.advance_packed(1, state, self._const, rng, np.zeros(kernel.N_READ), 0.0, 0.0, 0.0)
         self.readings()
-        # The control law too: Controller.update runs it compiled once this module is loaded.
+        # The control law too: Controller.update runs it compiled once the kernel is bound.
         cl = control_law
         law = (np.zeros(cl.N_STATE), np.zeros(cl.N_CONFIG), np.zeros(cl.N_OUT))
-        kernel.law_update(*law, 0.0, 0.0, 0.0, False, 0.0, 0.0, 0.0, 1e-3)
-        kernel.loop_run(0, 1, 1e-3, law, state, self._const, rng)
+        self._k.law_update(*law, 0.0, 0.0, 0.0, False, 0.0, 0.0, 0.0, 1e-3)
+        self._k.loop_run(0, 1, 1e-3, law, state, self._const, rng)
 
     # ----- state -----
     def reset(self) -> None:
@@ -175,7 +177,7 @@ class SimulatedStage:
         self._draw_sensor_noise()
 
     def _draw_sensor_noise(self) -> None:
-        kernel.probe_noise(self._state, self._const, self._rng)
+        self._k.probe_noise(self._state, self._const, self._rng)
 
     def set_servo(self, on: bool | tuple[bool, bool, bool]) -> None:
         """Servo on (strain-gauge PI) or off (voltage mode) per actuator, without a jump."""
@@ -240,7 +242,7 @@ class SimulatedStage:
         The vector is scratch: the next call overwrites it."""
         t0, t1, t2 = self._checked_targets(targets_um)
         n = self.steps_for(dt_s)
-        kernel.advance_packed(n, self._state, self._const, self._rng, self._out, t0, t1, t2)
+        self._k.advance_packed(n, self._state, self._const, self._rng, self._out, t0, t1, t2)
         if n:
             self._steps += n
             self.t_s = self._steps / self.servo_rate_hz
@@ -257,7 +259,7 @@ class SimulatedStage:
         n = self._last_steps if dt_s == self._last_dt_s else self.steps_for(dt_s)
         lo, hi = self._stroke_um
         c, s = self._const, self._state
-        if kernel.sim_exchange(n, s, c, self._rng, out, targets_um, lo, hi, _STROKE_TOL_UM,
+        if self._k.sim_exchange(n, s, c, self._rng, out, targets_um, lo, hi, _STROKE_TOL_UM,
                                probes, zi):  # fmt: skip
             self._checked_targets(targets_um)  # refused: raise with the reason
             raise ValueError(f"targets_um {targets_um} refused")  # pragma: no cover
@@ -276,24 +278,24 @@ class SimulatedStage:
         if n <= 0:
             return
         law = (law_state, law_config, out)
-        kernel.loop_run(n, steps, dt_s, law, self._state, self._const, self._rng)
+        self._k.loop_run(n, steps, dt_s, law, self._state, self._const, self._rng)
         self._steps += n * steps
         self.t_s = self._steps / self.servo_rate_hz
 
     # ----- outputs -----
     def true_tip_um(self) -> FloatArray:
         """True tip extensions l = a u + b q (µm) of the present state."""
-        kernel.readings_packed(self._state, self._const, self._out)
+        self._k.readings_packed(self._state, self._const, self._out)
         return self._out[kernel.R_TIP : kernel.R_TIP + 3].copy()
 
     def true_pose_array(self) -> FloatArray:
         """True pose (x µm, y µm, γ µrad) of the present state (``pose_from_lever``)."""
-        kernel.readings_packed(self._state, self._const, self._out)
+        self._k.readings_packed(self._state, self._const, self._out)
         return self._out[kernel.R_TRUE : kernel.R_TRUE + 3].copy()
 
     def readings(self) -> PlantReadings:
         """Current readings; no time passes and no noise is drawn."""
-        kernel.readings_packed(self._state, self._const, self._out)
+        self._k.readings_packed(self._state, self._const, self._out)
         return self._to_readings(self._out)
 
     def _to_readings(self, vec: FloatArray) -> PlantReadings:

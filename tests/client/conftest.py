@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from server.app import create_app
 from server.client import Client
-from server.settings import Settings
-from server.testing import serve_in_thread
+from server.common.settings import Settings
+from server.in_process import create_app
+from server.web_process.testing import serve_in_thread
 
 TOKEN = "client-tests-token-0123456789"
 

@@ -13,7 +13,7 @@ from server.client import (
     RefusedError,
     UnauthorizedError,
 )
-from server.testing import free_port
+from server.web_process.testing import free_port
 from tests.client.conftest import TOKEN
 
 TARGET = (2.0, -1.0, -300.0)

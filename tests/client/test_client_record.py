@@ -9,11 +9,11 @@ from typing import Any
 
 import pytest
 
-from server.app import create_app
 from server.client import Client, NotFoundError, RefusedError
-from server.settings import Settings
-from server.testing import serve_in_thread
-from tests.server.gcs_fixtures import running_emulator
+from server.common.settings import Settings
+from server.in_process import create_app
+from server.web_process.testing import serve_in_thread
+from tests.gcs.fixtures import running_emulator
 
 
 def test_the_simulated_stage_refuses_and_a_plain_trace_has_no_controller_block(
@@ -38,7 +38,7 @@ def test_the_simulated_stage_refuses_and_a_plain_trace_has_no_controller_block(
 def test_a_gcs_console_serves_the_controllers_record_to_the_client(tmp_path: Path) -> None:
     with running_emulator() as emu:
         settings = Settings(
-            stage="gcs", gcs_address=f"127.0.0.1:{emu.port}", data_dir=tmp_path,
+            stage="gcs", stage_options={"address": f"127.0.0.1:{emu.port}"}, data_dir=tmp_path,
             view3d=False, realtime=False, loop_hz=250,
         )  # fmt: skip
         with serve_in_thread(create_app(settings)) as url, Client(url) as client:

@@ -13,7 +13,7 @@ from numpy.testing import assert_allclose
 
 from sim import control_law as law
 from sim.controller import Controller, ControllerConfig
-from sim.plant import SimulatedStage, kernel
+from sim.plant import SimulatedStage, bind
 from sim.plant.closed_loop import ClosedLoop
 from sim.types import Pose
 
@@ -104,7 +104,7 @@ def test_compiled_law_equals_the_interpreted_one(  # type: ignore[no-untyped-def
     vec = cfg.law_vector()
     for _ in range(3):
         law.control_law_step(py_state, vec, strain, sensor, has_sensor, dt, py_out)
-        kernel.law_step(nb_state, np.array(vec), np.array(strain), np.array(sensor),
+        bind().law_step(nb_state, np.array(vec), np.array(strain), np.array(sensor),
                         has_sensor, dt, nb_out)  # fmt: skip
     assert_allclose(nb_state, py_state, rtol=1e-12, atol=1e-12)
     assert_allclose(nb_out, py_out, rtol=1e-12, atol=1e-12)

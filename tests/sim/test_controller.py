@@ -188,9 +188,14 @@ def test_update_into_equals_update(compiled: bool, monkeypatch: pytest.MonkeyPat
     import sim.controller as controller_module
     from sim import control_law
 
-    if not compiled:
+    if compiled:
+        from sim.plant import bind
+
+        bind()  # registers the compiled law and tick, as building a simulated stage does
+    else:
         monkeypatch.setattr(controller_module, "_compiled_tick", None)
         monkeypatch.setattr(control_law, "compiled_step", None)
+    assert (controller_module._compiled_tick is not None) == compiled
     a, b = Controller(), Controller()
     for c in (a, b):
         c.set_mode("closed")

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
 from sim import geometry
-from sim.plant import PlantParams, SimulatedStage, kernel, reference
+from sim.plant import PlantParams, SimulatedStage, bind, kernel, reference
 from sim.plant.mechanics import pose_from_lever
 
 
@@ -38,7 +38,7 @@ def test_compiled_kernel_matches_numpy_reference(targets, on, vset) -> None:  # 
     stage = SimulatedStage(seed=1)
     noise = 0.002 * np.random.default_rng(0).standard_normal((3000, 3))
     a, b = _state(stage), _state(stage)
-    _run(kernel.servo_run, stage, a, targets, on, vset, noise)
+    _run(bind().servo_run, stage, a, targets, on, vset, noise)
     _run(reference.servo_run_reference, stage, b, targets, on, vset, noise)
     for got, want in zip(a, b, strict=True):
         assert_allclose(got, want, rtol=1e-10, atol=1e-10)
@@ -66,14 +66,15 @@ def test_play_operators_moving_as_a_prefix_equal_clamping_all(
     a, b = _state(stage), _state(stage)
     for vset, n in segments:
         noise = np.zeros((n, 3))
-        _run(kernel.servo_run, stage, a, [0, 0, 0], [0, 0, 0], vset, noise)
+        _run(bind().servo_run, stage, a, [0, 0, 0], [0, 0, 0], vset, noise)
         _run(reference.servo_run_reference, stage, b, [0, 0, 0], [0, 0, 0], vset, noise)
     for got, want in zip(a, b, strict=True):
         assert_allclose(got, want, rtol=1e-10, atol=1e-10)
 
 
-def test_kernel_is_compiled_with_numba() -> None:
-    assert kernel.COMPILED
+def test_kernel_is_compiled_ahead_of_time_and_bound_once() -> None:
+    assert bind() is bind()
+    assert bind().backend == "aot"  # this process found (or built) the extension
 
 
 def test_servo_off_holds_the_voltage_and_on_again_is_bumpless() -> None:
@@ -201,7 +202,7 @@ def test_kernel_noise_is_standard_normal_and_reproducible() -> None:
         state, rng = stage._state.copy(), stage._rng.copy()
         out = np.empty((n, 3))
         for k in range(n):
-            kernel.probe_noise(state, const, rng)
+            bind().probe_noise(state, const, rng)
             out[k] = state[kernel.PROBE_NOISE : kernel.PROBE_NOISE + 3]
         return out.ravel()
 
@@ -217,14 +218,15 @@ def test_kernel_noise_is_standard_normal_and_reproducible() -> None:
 
 
 def test_a_warm_start_loads_the_compiled_kernel_without_numba() -> None:
-    """This process built (or found) the ahead-of-time extension at import: a new one
-    loads it, so its first tick pays neither numba's import nor its cache loads."""
+    """This process built (or found) the ahead-of-time extension: a new one loads it, so
+    its first tick pays neither numba's import nor its cache loads."""
     import subprocess
     import sys
 
+    bind()
     code = (
-        "import sys; from sim.plant import kernel; "
-        "assert kernel.BACKEND == 'aot', kernel.BACKEND; "
+        "import sys; from sim.plant import bind; "
+        "assert bind().backend == 'aot', bind().backend; "
         "assert 'numba' not in sys.modules, 'numba imported'"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
@@ -240,12 +242,12 @@ def test_jit_fallback_runs_the_same_kernel() -> None:
     import sys
 
     code = (
-        "import json; from sim.plant import SimulatedStage, kernel; "
+        "import json; from sim.plant import SimulatedStage, bind; "
         "from sim.plant.closed_loop import ClosedLoop; from sim.controller import Controller; "
         "from sim.types import Pose; s = SimulatedStage(seed=3); c = Controller(); "
         "c.set_mode('closed'); c.set_setpoint(Pose(4.0, -1.0, -300.0)); "
         "loop = ClosedLoop(s, c); loop.run(0.05); r = s.advance(s.targets, 0.001); "
-        "print(json.dumps([kernel.BACKEND, list(r.true_pose), list(r.strain_um)]))"
+        "print(json.dumps([bind().backend, list(r.true_pose), list(r.strain_um)]))"
     )
     runs = []
     for mode in ("aot", "jit"):

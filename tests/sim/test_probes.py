@@ -99,8 +99,9 @@ normals = st.lists(st.floats(-5, 5), min_size=4, max_size=4)
 def test_the_compiled_probe_model_equals_the_python_one_to_the_bit(
     pose: Pose, z: list[float]
 ) -> None:
-    from sim.plant import kernel
+    from sim.plant import bind
 
+    kernel = bind()  # registers the compiled path that GEOM.pose_into takes below
     v = np.zeros(15)
     v[0:3] = pose
     kernel.probe_gaps(GEOM.packed, v, 0, 3)
@@ -120,9 +121,9 @@ def test_pose_into_refuses_a_non_finite_gap_and_writes_nothing(
     bad: float, compiled: bool, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     import sim.probes
-    from sim.plant import kernel  # loading the simulator registers the compiled path
+    from sim.plant import bind
 
-    assert (sim.probes.compiled_pose is not None) == kernel.COMPILED
+    assert sim.probes.compiled_pose is bind().probe_pose  # binding registers the compiled path
     if not compiled:  # a hardware stage process, which never loads the simulator
         monkeypatch.setattr(sim.probes, "compiled_pose", None)
     good = np.array([501.0, 499.0, 500.5, 0.0, 0.0, 0.0])

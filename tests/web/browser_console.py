@@ -89,7 +89,8 @@ class Console:
         height = self.page.evaluate("document.documentElement.scrollHeight")
         self.page.set_viewport_size({"width": size["width"], "height": max(height, size["height"])})
         time.sleep(0.5)  # the 3D view re-renders at its new size
-        self.page.screenshot(path=str(path))
+        # A frame of the software-rendered view can take seconds on a loaded machine.
+        self.page.screenshot(path=str(path), timeout=120_000)
         self.page.set_viewport_size(size)
         return path
 
@@ -121,5 +122,80 @@ def open_console(
     if before_load is not None:
         before_load(page)
     page.goto(live + "/")
-    expect(page.get_by_role("status", name="Connection")).to_have_text("connected")
+    # On a loaded machine the first state can take a while (the page's modules, a view).
+    expect(page.get_by_role("status", name="Connection")).to_have_text("connected", timeout=45_000)
     return c
+
+
+# Every change of these elements' text, with the page's wall time (Date.now()), recorded by
+# a MutationObserver from the moment it is installed: what the page said, and when.
+WATCH_JS = """(ids) => {
+  window.__texts = window.__texts || [];
+  const seen = (el) => window.__texts.push([el.id, el.textContent, Date.now() / 1000]);
+  const watch = new MutationObserver((records) => {
+    const done = new Set();
+    for (const r of records) {
+      let el = r.target.nodeType === 1 ? r.target : r.target.parentElement;
+      while (el && !ids.includes(el.id)) el = el.parentElement;
+      if (el && !done.has(el)) { done.add(el); seen(el); }
+    }
+  });
+  for (const id of ids) {
+    const el = document.getElementById(id);
+    seen(el);
+    watch.observe(el, { childList: true, characterData: true, subtree: true });
+  }
+}"""
+
+PILLS = [
+    "conn",
+    "ontarget",
+    "stagestate",
+    "control-pill",
+    "ont-x",
+    "ont-y",
+    "ont-g",
+    "message-text",
+]
+
+
+def watch_texts(page: Any, ids: list[str] | None = None) -> None:
+    """Start recording every change of the pills' (or ``ids``') texts."""
+    page.evaluate(WATCH_JS, ids or PILLS)
+
+
+def said_at(page: Any, element_id: str, text: str, after_s: float) -> float | None:
+    """When (wall time) the page first showed ``text`` in ``element_id`` at or after
+    ``after_s``, counting a text already shown then as shown at ``after_s``."""
+    rows: list[tuple[str, str, float]] = page.evaluate("() => window.__texts")
+    shown_then = None
+    for el, t, wall in rows:
+        if el != element_id:
+            continue
+        if wall <= after_s:
+            shown_then = t
+        elif t == text:
+            return wall
+    return after_s if shown_then == text else None
+
+
+def texts_between(page: Any, element_id: str, since_s: float, until_s: float) -> list[str]:
+    """Every text ``element_id`` showed in (since_s, until_s]."""
+    rows: list[tuple[str, str, float]] = page.evaluate("() => window.__texts")
+    return [t for el, t, wall in rows if el == element_id and since_s < wall <= until_s]
+
+
+def wait_said(
+    page: Any, element_id: str, text: str, after_s: float, timeout_s: float = 15
+) -> float:
+    """Wait until the page has shown ``text`` in ``element_id`` since ``after_s`` (even if
+    another text replaced it since); when it did, as ``said_at``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        at = said_at(page, element_id, text, after_s)
+        if at is not None:
+            return at
+        if time.monotonic() > deadline:
+            seen = texts_between(page, element_id, after_s, time.time())
+            raise AssertionError(f"{element_id} never said {text!r}; it said {seen}")
+        time.sleep(0.05)

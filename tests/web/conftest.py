@@ -14,9 +14,9 @@ import pytest
 from browser_console import CHROMIUM, CHROMIUM_ARGS, Console, open_console, require_chromium
 from playwright.sync_api import expect
 
-from server.app import create_app
-from server.settings import Settings
-from server.testing import serve_in_thread
+from server.common.settings import Settings
+from server.in_process import create_app
+from server.web_process.testing import serve_in_thread
 
 # The 3D view renders on SwiftShader in the page's own process: on a loaded machine the
 # page's scripts can lag by seconds, which is slow, not wrong.

@@ -23,6 +23,9 @@ def _canvas(c: Console) -> Any:
     expect(frame.get_by_text("Connected", exact=True)).to_be_visible(timeout=20_000)
     canvas = frame.locator("canvas[data-engine^='three.js']").first
     expect(canvas).to_be_visible()
+    # Clicks on the canvas are forced: Playwright's "stable" check (two animation frames
+    # with the same box) never completed on the software-rendered view on this loaded
+    # machine, with the old page layout as with this one, though the box does not move.
     return frame, canvas
 
 
@@ -148,17 +151,26 @@ def test_held_key_stops_when_the_pad_loses_focus(console: Console) -> None:
 
 
 def test_click_on_the_canvas_sets_a_reachable_setpoint(console: Console) -> None:
-    frame, canvas = _canvas(console)
+    _, canvas = _canvas(console)
     box = canvas.bounding_box()
     gamma = 0.5 * sum(console.api("GET", "/api/workspace").json()["gamma_range_urad"])
-    # The camera looks at the origin: the canvas centre is near the rest position.
-    canvas.click(position={"x": box["width"] / 2, "y": box["height"] / 2})
+    # The camera looks at the origin: the canvas centre is near the rest position, and it is
+    # the canvas there, not the view's own settings panel floating over it.
+    covered = canvas.evaluate(
+        "(c) => document.elementFromPoint(c.clientWidth / 2, c.clientHeight / 2) !== c"
+    )
+    assert not covered, "the view's settings panel covers the centre of the canvas"
+    canvas.click(position={"x": box["width"] / 2, "y": box["height"] / 2}, force=True)
     s = console.wait_for(lambda s: abs(s["setpoint"]["gamma_urad"] - gamma) < 0.2)
     sp = s["setpoint"]
     assert (sp["x_um"], sp["y_um"]) != (0.0, 0.0)
     assert abs(sp["x_um"]) < 5.0
     assert abs(sp["y_um"]) < 12.0
-    expect(frame.get_by_text("Setpoint", exact=True)).to_be_visible()
+    # The page shows it (viser's own 3 s "Setpoint" toast can come and go between two
+    # software-rendered frames on a loaded machine: not a check).
+    expect(console.page.locator("#sp-x")).to_have_text(
+        f"{sp['x_um']:.3f}".replace("-0.000", "0.000")
+    )
     console.screenshot("click-reachable")
 
 
@@ -167,7 +179,7 @@ def test_click_far_out_is_refused_and_nothing_moves(console: Console) -> None:
     box = canvas.bounding_box()
     before = console.state()["setpoint"]
     # Near the top edge the ray meets the plane some 100 mm away: far beyond the stroke.
-    canvas.click(position={"x": box["width"] / 2, "y": box["height"] * 0.1})
+    canvas.click(position={"x": box["width"] * 0.75, "y": box["height"] * 0.1}, force=True)
     expect(frame.get_by_text("Setpoint refused")).to_be_visible()
     expect(frame.get_by_text("PZT", exact=False).first).to_be_visible()
     console.screenshot("click-refused")
@@ -198,8 +210,9 @@ def test_halt_is_instant_and_refusals_are_shown(console: Console) -> None:
     console.wait_for(lambda s: not s["halted"])
     page.get_by_label("Target x (µm)").fill("5000")
     page.get_by_role("button", name="Move to target").click()
-    expect(alert).to_contain_text("Invalid input")
-    expect(alert).to_contain_text("x_um")
+    expect(alert).to_contain_text(
+        "Invalid input: x (µm): Input should be less than or equal to 1000"
+    )
 
 
 @pytest.mark.without_3d_view

@@ -9,12 +9,20 @@ from typing import Any
 
 import httpx
 import pytest
-from browser_console import VIEWPORT, Console, open_console, require_chromium
+from browser_console import (
+    PILLS,
+    VIEWPORT,
+    Console,
+    open_console,
+    require_chromium,
+    texts_between,
+    watch_texts,
+)
 from playwright.sync_api import expect
 
-from server.app import create_app
-from server.settings import Settings
-from server.testing import free_port, serve_in_thread
+from server.common.settings import Settings
+from server.in_process import create_app
+from server.web_process.testing import free_port, serve_in_thread
 
 pytestmark = pytest.mark.browser
 
@@ -73,14 +81,14 @@ def test_server_restart_under_an_open_page(browser: Any, restartable: tuple[Path
             assert t_after < t_before
             # Newest first: the new start comes before the old stop (a 3D view reconnecting
             # may log its own viser_open above both).
-            log_items = page.get_by_label("Event log", exact=True).locator("li")
-            started = log_items.filter(has_text="server started").first
+            log_items = page.get_by_role("list", name="Event log").locator("li")
+            started = log_items.filter(has_text="The console started").first
             expect(started).to_be_visible()
             walls = log_items.evaluate_all(
                 "els => els.map(e => [e.textContent, Number(e.dataset.wall)])"
             )
-            t_start = max(w for text, w in walls if "server started" in text)
-            t_stop = max(w for text, w in walls if "server stopped" in text)
+            t_start = max(w for text, w in walls if "The console started" in text)
+            t_stop = max(w for text, w in walls if "The console stopped" in text)
             assert t_start > t_stop
             # The last-move plot says it is from before; the new server's move 1 (the same
             # id as the one shown) replaces it once settled.
@@ -228,3 +236,33 @@ def test_view_rate_drops_while_the_tab_is_hidden(console: Console) -> None:
     assert hidden_frames < visible_frames / 3
     assert hidden_frames < back_frames / 3
     assert page.locator("#view3d").get_attribute("src") == src  # never reloaded
+
+
+def test_a_stopping_console_never_looks_live_again(
+    browser: Any, restartable: tuple[Path, int]
+) -> None:
+    """While the console stops (its streams get a bye a second before its listener
+    closes), the page greys and stays grey: no moment of "connected / on target / ready"."""
+    data, port = restartable
+    url = f"http://127.0.0.1:{port}"
+    first = _serve(data, port)
+    first.__enter__()
+    c = open_console(browser, url, view3d=False)
+    page = c.page
+    try:
+        expect(page.get_by_role("status", name="Stage state")).to_have_text("ready")
+        watch_texts(page)
+        start = time.time()
+        first.__exit__(None, None, None)
+        gone = time.time()
+        expect(page.get_by_role("status", name="Connection")).to_have_text("disconnected")
+        page.wait_for_timeout(2500)  # the reconnect attempts of the next seconds
+        rows = page.evaluate("() => window.__texts")
+        grey = min(w for el, t, w in rows if el == "conn" and t == "disconnected" and w > start)
+        after = {el: texts_between(page, el, grey, time.time()) for el in PILLS}
+        assert "connected" not in after["conn"], after
+        assert "on target" not in after["ontarget"], after
+        assert "ready" not in after["stagestate"], after
+        print(f"grey {grey - gone:+.2f} s from the server's end; after it: {after}")
+    finally:
+        page.context.close()

@@ -11,9 +11,9 @@ import pytest
 from browser_console import VIEWPORT, Console, require_chromium
 from playwright.sync_api import expect
 
-from server.app import create_app
-from server.settings import Settings
-from server.testing import serve_in_thread
+from server.common.settings import Settings
+from server.in_process import create_app
+from server.web_process.testing import serve_in_thread
 
 pytestmark = pytest.mark.browser
 TOKEN = "browser-token-1234"

@@ -3,8 +3,11 @@ who did what, and every refusal; a held jog runs up to the workspace's edge."""
 
 from __future__ import annotations
 
+import re
+from typing import Any
+
 import pytest
-from browser_console import Console
+from browser_console import Console, open_console
 from playwright.sync_api import expect
 
 pytestmark = pytest.mark.browser
@@ -65,30 +68,40 @@ def test_held_jog_runs_up_to_the_limit(console: Console) -> None:
 
 
 @pytest.mark.without_3d_view
-def test_event_log_says_who_did_what_newest_first(console: Console) -> None:
+def test_event_log_says_who_did_what_newest_first_in_sentences(console: Console) -> None:
     page = console.page
-    log = page.get_by_label("Event log", exact=True)
+    log = page.get_by_role("list", name="Event log")
+    rows = log.locator(":scope > li")
     # The 3D view is hidden: no viser_open of this page's own can land above the move.
     r = httpx_move(console, "bench-script")
     assert r.status_code == 200, r.text
-    expect(log.locator("li").first).to_contain_text("bench-script @ 127.0.0.1")
-    expect(log.locator("li").first).to_contain_text("move")
+    expect(rows.first).to_contain_text(
+        "bench-script (a script at 127.0.0.1) moved to x 1.000 µm, y 0.500 µm, γ -380.00 µrad"
+    )
     page.get_by_role("button", name="HALT").click()
-    first = log.locator("li").first
-    expect(first).to_contain_text("HALT")
-    expect(first).to_contain_text("console @ 127.0.0.1")
+    expect(rows.first).to_contain_text("A page at 127.0.0.1 (you) pressed HALT")
     page.get_by_role("button", name="Jog +x").click()  # refused while halted
-    expect(log.locator("li").first).to_contain_text("refused")
-    expect(page.get_by_role("alert")).to_contain_text("Refused")
+    expect(rows.first).to_contain_text("refused — the stage is halted; press Reset to resume")
+    alert = page.get_by_role("alert")
+    expect(alert).to_contain_text("Refused: the stage is halted; press Reset to resume")
+    # Words for operators: no route, no exception type, no JSON; one format of time.
+    texts = rows.evaluate_all("els => els.map(e => e.textContent)")
+    for text in [*texts, alert.inner_text()]:
+        assert "/api/" not in text, text
+        assert "Error:" not in text, text
+        assert "{" not in text, text
+    times = log.locator(":scope > li > time").evaluate_all("els => els.map(e => e.textContent)")
+    assert times
+    assert all(re.fullmatch(r"\d\d:\d\d:\d\d", t) for t in times), times
     # A page opened later gets the same history from GET /api/events.
     other = page.context.new_page()
     other.goto(console.url + "/")
-    other_log = other.get_by_label("Event log", exact=True)
-    expect(other_log.locator("li[data-kind='halt']").first).to_contain_text("console @ 127.0.0.1")
+    other_log = other.get_by_role("list", name="Event log")
+    expect(other_log.locator("li[data-kind='halt']").first).to_contain_text("pressed HALT")
     expect(other_log.locator("li[data-kind='move']").first).to_contain_text("bench-script")
-    walls = other_log.locator("li").evaluate_all("els => els.map(e => e.dataset.wall)")
-    times = [float(t) for t in walls]
-    assert times == sorted(times, reverse=True)
+    walls = other_log.locator(":scope > li").evaluate_all("els => els.map(e => e.dataset.wall)")
+    stamps = [float(t) for t in walls]
+    assert stamps == sorted(stamps, reverse=True)
     console.screenshot("event-log")
     other.close()
 
@@ -116,30 +129,43 @@ def test_refused_click_in_the_view_shows_in_the_message_bar(console: Console) ->
     expect(frame.get_by_text("Connected", exact=True)).to_be_visible(timeout=20_000)
     canvas = frame.locator("canvas[data-engine^='three.js']").first
     box = canvas.bounding_box()
-    canvas.click(position={"x": box["width"] / 2, "y": box["height"] * 0.1})
+    canvas.click(position={"x": box["width"] * 0.75, "y": box["height"] * 0.1}, force=True)
     alert = console.page.get_by_role("alert")
-    expect(alert).to_contain_text("Refused (3D view click)")
+    expect(alert).to_contain_text("Refused (3D view click by")
     expect(alert).to_contain_text("PZT")
-    expect(console.page.get_by_label("Event log", exact=True).locator("li").first).to_contain_text(
+    expect(console.page.get_by_role("list", name="Event log").locator("li").first).to_contain_text(
         "3D view click"
     )
 
 
 @pytest.mark.without_3d_view
-def test_saved_positions_and_relative_moves(console: Console) -> None:
+def test_saved_positions_are_shared_by_pages_and_relative_moves(
+    console: Console, browser: Any
+) -> None:
     page = console.page
     page.get_by_label("Position name").fill("centre")
     page.get_by_role("button", name="Save current setpoint").click()
+    expect(page.get_by_role("button", name="Go to centre")).to_be_visible()
+    saved = console.api("GET", "/api/positions").json()
+    assert [(p["name"], p["x_um"], p["gamma_urad"]) for p in saved] == [("centre", 0.0, -380.0)]
     page.get_by_label("Relative x (µm)").fill("1.5")
     page.get_by_label("Relative γ (µrad)").fill("-20")
     page.get_by_role("button", name="Move by").click()
     console.wait_for(lambda s: abs(s["setpoint"]["x_um"] - 1.5) < 1e-9)
     assert abs(console.state()["setpoint"]["gamma_urad"] + 400.0) < 1e-9
-    page.reload()  # kept in this browser
-    page.get_by_role("button", name="Go to centre").click()
-    console.wait_for(lambda s: (s["setpoint"]["x_um"], s["setpoint"]["gamma_urad"]) == (0, -380))
-    page.get_by_role("button", name="Forget centre").click()
-    expect(page.get_by_role("button", name="Go to centre")).to_have_count(0)
+    # Another browser (its own storage) sees it: it is kept on the console.
+    other = open_console(browser, console.url, view3d=False)
+    try:
+        console.api("POST", "/api/move", x_um=1.5, y_um=0.0, gamma_urad=-400.0, wait=True)
+        other.page.get_by_role("button", name="Go to centre").click()
+        console.wait_for(lambda s: s["setpoint"]["gamma_urad"] == -380.0)
+        other.page.get_by_role("button", name="Forget centre").click()
+        expect(other.page.get_by_role("button", name="Go to centre")).to_have_count(0)
+        # The first page hears of it within its refresh (5 s), without a reload.
+        expect(page.get_by_role("button", name="Go to centre")).to_have_count(0, timeout=10_000)
+    finally:
+        other.page.context.close()
+    assert console.api("GET", "/api/positions").json() == []
 
 
 @pytest.mark.without_3d_view

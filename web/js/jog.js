@@ -1,10 +1,10 @@
-// Jogging, absolute and relative targets, saved positions.
+// Jogging, absolute and relative targets.
 // One jog in flight at a time, so holding never floods the API. A repeat that finds one
 // in flight is dropped; a fresh press is queued, so no key press is ever lost. A step
 // that would cross the workspace's edge is shortened to end exactly on it (the range
 // comes from GET /api/reach along that axis), so a held jog runs up to the limit.
 
-import { $, api, ApiError, command, showError, showMessage, fmt, DIGITS } from "./api.js";
+import { $, api, ApiError, command, showError, showMessage, updateMessage, fmt, DIGITS } from "./api.js";
 
 const STEPS_UM = [0.01, 0.1, 1, 5];
 const STEPS_URAD = [1, 10, 100];
@@ -16,7 +16,6 @@ const KEY_JOGS = {
 };
 const FIELD = { x: "x_um", y: "y_um", gamma: "gamma_urad" };
 const AT_LIMIT = 1e-9; // closer than this to the edge counts as on it (as the server's check)
-const SAVED_KEY = "microstage.positions";
 
 export class Jog {
   constructor(status) {
@@ -24,6 +23,23 @@ export class Jog {
     this.stepUm = 0.1; this.stepUrad = 10;
     this.hold = null; this.busy = false; this.pressQueue = [];
     this.commanded = null; // the setpoint our last jog answered with
+    this.announced = null; // {id, text}: the "Moving…" note of this page's last move
+  }
+
+  // The "Moving…" note says what happened to the move once the stream shows it: on
+  // target, or stopped by a halt or fault; it never outlives its truth.
+  onState(s) {
+    const a = this.announced;
+    if (!a || s.move_id < a.id) return;
+    if (s.halted || s.fault) {
+      this.announced = null;
+      updateMessage(a.text, `Move ${a.id} stopped: the stage is ${s.fault ? "faulted" : "halted"}`, "error");
+    } else if (s.on_target && s.move_id === a.id) {
+      this.announced = null;
+      updateMessage(a.text, `Move ${a.id} on target`, "info");
+    } else if (s.move_id > a.id) {
+      this.announced = null; // another move followed: its own note, if any, says the rest
+    }
   }
 
   // --- the step ladders --------------------------------------------------------
@@ -186,8 +202,10 @@ export class Jog {
   async moveTo(pose, what) {
     try {
       const r = await api("POST", "/api/move", { ...pose, wait: false });
-      showMessage(`${what}: move ${r.move_id} to x ${fmt(pose.x_um, 3)} µm, y ${fmt(pose.y_um, 3)} µm, `
-        + `γ ${fmt(pose.gamma_urad, 2)} µrad`, "info");
+      const text = `${what}: move ${r.move_id} to x ${fmt(pose.x_um, 3)} µm, y ${fmt(pose.y_um, 3)} µm, `
+        + `γ ${fmt(pose.gamma_urad, 2)} µrad…`;
+      showMessage(text, "info", 15000);
+      this.announced = { id: r.move_id, text };
       return r;
     } catch (err) { showError(err); return null; }
   }
@@ -220,52 +238,18 @@ export class Jog {
     });
   }
 
-  // --- saved positions (this browser's localStorage) -------------------------------
-
-  saved() {
-    try { return JSON.parse(localStorage.getItem(SAVED_KEY) || "[]"); } catch (_) { return []; }
-  }
-
-  store(list) { localStorage.setItem(SAVED_KEY, JSON.stringify(list)); this.showSaved(); }
-
-  showSaved() {
-    const ul = $("saved");
-    ul.replaceChildren(...this.saved().map((p, i) => {
-      const li = document.createElement("li");
-      const text = document.createElement("span");
-      text.textContent = `${p.name}: x ${fmt(p.x_um, 3)}, y ${fmt(p.y_um, 3)} µm, γ ${fmt(p.gamma_urad, 2)} µrad`;
-      const go = document.createElement("button");
-      go.textContent = "go";
-      go.setAttribute("aria-label", `Go to ${p.name}`);
-      const target = { x_um: p.x_um, y_um: p.y_um, gamma_urad: p.gamma_urad };
-      go.addEventListener("click", () => this.moveTo(target, `Going to ${p.name}`));
-      const del = document.createElement("button");
-      del.textContent = "×";
-      del.setAttribute("aria-label", `Forget ${p.name}`);
-      del.addEventListener("click", () => this.store(this.saved().filter((_, j) => j !== i)));
-      li.append(text, go, del);
-      return li;
-    }));
-  }
-
-  wireSaved() {
-    $("save-pos").addEventListener("submit", (e) => {
-      e.preventDefault();
-      const name = e.target.elements.name.value.trim();
-      const s = this.status.snap;
-      if (!s || this.status.stale) { showMessage("No live state: nothing to save"); return; }
-      const { x_um, y_um, gamma_urad } = s.setpoint;
-      this.store([...this.saved().filter((p) => p.name !== name), { name, x_um, y_um, gamma_urad }]);
-      e.target.reset();
-      showMessage(`Saved "${name}"`, "info");
-    });
-    this.showSaved();
-  }
-
-  async centreTarget() {
+  // The form's γ starts at the middle of the γ range; after a calibration changes that
+  // range, a γ still at the old middle follows it, and the page says so.
+  async centreTarget(why = null) {
     const ws = await command("GET", "/api/workspace");
     if (!ws) return;
     const [lo, hi] = ws.gamma_range_urad;
-    $("target").elements.gamma_urad.value = (0.5 * (lo + hi)).toFixed(1);
+    const field = $("target").elements.gamma_urad;
+    const mid = (0.5 * (lo + hi)).toFixed(1);
+    if (why && this.centred !== undefined && field.value !== this.centred) return;
+    const changed = this.centred !== undefined && mid !== this.centred;
+    field.value = mid;
+    this.centred = mid;
+    if (why && changed) showMessage(`${why}: the target's γ is now the middle of the new γ range, ${mid} µrad`, "info");
   }
 }

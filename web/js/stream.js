@@ -7,6 +7,10 @@ const WATCH_MS = 100;
 const FROZEN_MS = 300; // a 100 ms timer this late means the page itself was not running
 const RETRY_MS = [250, 500, 1000, 2000];
 const BUSY_MAX_MS = 3000; // silence behind our own long tasks is judged stale after this anyway
+// After a bye the stopping console still accepts sockets for about a second (it closes the
+// streams before its listener) and would answer with its last states: the page would look
+// live again for a moment. The first try waits until that console is gone.
+const AFTER_BYE_MS = 1500;
 
 export class Stream {
   constructor() {
@@ -50,13 +54,13 @@ export class Stream {
       const m = JSON.parse(msg.data);
       if (m.type === "bye") {  // the console is stopping: stale now, before its sockets close
         this.goStale(m.data.reason);
-        this.reconnect();
+        this.reconnect(AFTER_BYE_MS);
         return;
       }
       if (m.type === "stage_down") {  // the web answers, the stage process does not: stale
         if (this.live) {
           this.live = false;
-          this.emit("stale", { why: `the stage process is away: ${m.data.reason}` });
+          this.emit("stale", { why: `the stage process is away: ${m.data.reason}`, lost: false });
         }
         return;
       }
@@ -77,11 +81,11 @@ export class Stream {
   }
 
   // Drop the current socket (a silent one may take long to report its close) and try again.
-  reconnect() {
+  reconnect(atLeastMs = 0) {
     const old = this.ws;
     this.ws = null;
-    if (old) { old.onclose = null; old.close(); }
-    const wait = RETRY_MS[Math.min(this.attempt++, RETRY_MS.length - 1)];
+    if (old) { old.onclose = null; old.onmessage = null; old.close(); }
+    const wait = Math.max(atLeastMs, RETRY_MS[Math.min(this.attempt++, RETRY_MS.length - 1)]);
     setTimeout(() => this.open(), wait);
   }
 

@@ -91,6 +91,8 @@ export class View3D {
     btn.textContent = this.userHidden ? "Show 3D view" : "Hide 3D view";
     btn.setAttribute("aria-label", btn.textContent);
     this.frame.classList.toggle("off", !this.loaded);
+    // Hidden by the operator, the view gives its space back to the other panels.
+    $("top").classList.toggle("no-view", this.userHidden);
     $("view-note").textContent = this.loaded ? "" : why;
   }
 
@@ -118,6 +120,9 @@ export class View3D {
     this.unload("the console is away: the 3D view comes back with it");
     this.suspended = true;
   }
+
+  // This page's name changed: the view's clicks carry the name from its next connection.
+  reloadForName() { if (this.loaded) this.load(); }
 
   // After a restart the page's stream is back: so is /viser/ (same process).
   onReconnect() {

@@ -49,6 +49,11 @@ EXPERIMENTS: dict[str, ExperimentEntry] = {
         _PKG + "bode",
         "inner servo loop's frequency response (target → pose) with and without the notch",
     ),
+    "scan": ExperimentEntry(
+        _PKG + "scan",
+        "a scan path (raster, snake, spiral, Lissajous, points) verified, then followed: "
+        "tracking error per line",
+    ),
 }
 EXPERIMENT_MODULES: tuple[str, ...] = tuple(e.module for e in EXPERIMENTS.values())
 

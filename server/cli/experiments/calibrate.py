@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 
 from server.cli.experiments import help_for
-from server.cli.stage_session import add_stage_arguments, sessions
+from server.cli.stage_session import add_stage_arguments, live, sessions
+from server.stage_process.backends import registry as backends
 from sim import paper
 from sim.calibration import DESIGNS, calibrate, split
 from sim.engine import run_calibration
@@ -90,7 +91,7 @@ def _on_stage(args: argparse.Namespace, settings: RunSettings) -> dict[str, Any]
         cal = run_calibration(factory(), settings)
     return {
         "source": args.stage,
-        "address": args.gcs_address,
+        "options": backends.options_from_args(args, args.stage),
         "design": settings.design,
         "seed": settings.seed,
         **cal.to_dict(),
@@ -100,7 +101,7 @@ def _on_stage(args: argparse.Namespace, settings: RunSettings) -> dict[str, Any]
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     _check(args)
-    if args.from_file and args.stage != "sim":
+    if args.from_file and live(args):
         raise ValueError("--from fits a file: it takes no --stage")
     if args.from_file:
         out = _from_file(args)

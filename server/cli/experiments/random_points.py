@@ -10,7 +10,7 @@ from typing import Any
 
 from server.cli import forked
 from server.cli.experiments import help_for
-from server.cli.stage_session import add_stage_arguments, sessions
+from server.cli.stage_session import add_stage_arguments, live, sessions
 from sim import paper
 from sim.controller import ControllerConfig, LoopMode
 from sim.experiments.random_points import (
@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             result = random_points(args.n, args.seed, loops, settle_s=args.settle_s,
                                    sessions=factory)  # fmt: skip
     out = result.to_dict()
-    if args.stage != "sim":  # the simulator's keys stay as they were
+    if live(args):  # the simulator's keys stay as they were
         out["stage"] = args.stage
     out["wall_s"] = time.perf_counter() - start
     if args.plot:

@@ -7,7 +7,7 @@ from typing import Any
 
 from server.cli.experiments import help_for
 from server.cli.plot_step import plot_step
-from server.cli.stage_session import add_stage_arguments, sessions
+from server.cli.stage_session import add_stage_arguments, live, sessions
 from sim.controller import LoopMode
 from sim.experiments.step import pzt_step_pose, step
 from sim.plant import PlantParams
@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if not 0 < args.duration_s <= 10:
         raise ValueError("--duration-s must be in (0, 10]")
     start = None if args.start is None else Pose(*args.start)
-    if args.no_noise and args.stage != "sim":
+    if args.no_noise and live(args):
         raise ValueError("--no-noise needs the simulated stage (--stage sim)")
     params = (
         PlantParams(sensor_noise=(0.0, 0.0, 0.0), strain_noise_um=0.0) if args.no_noise else None
@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             start, sessions=factory, params=params,
         )  # fmt: skip
     out = result.to_dict()
-    if args.stage != "sim":  # the simulator's keys stay as they were
+    if live(args):  # the simulator's keys stay as they were
         out["stage"] = args.stage
     if args.no_noise:
         out["noise"] = False

@@ -1,0 +1,5 @@
+import sys
+
+from server.stage_process.main import main
+
+sys.exit(main())

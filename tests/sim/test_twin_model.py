@@ -1,0 +1,129 @@
+"""The twin's model: batch maps equal their scalar references, state carries across
+batches, the servo is identified from the plant, and bad rows are refused."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from sim.kinematics import StageKinematics
+from sim.models import QuadraticModel
+from sim.twin.model import ProbeMap, ResidualMap, TwinModel
+from sim.twin.scenario import Recording, Scenario, run_scenario
+from sim.twin.servo import PLANT_1KHZ, ServoModel, identify
+from sim.workspace import DEFAULT_STROKE
+
+POSES = st.tuples(st.floats(-15, 15), st.floats(-15, 15), st.floats(-800, 50))
+
+
+@pytest.fixture(scope="module")
+def recording() -> Recording:
+    return run_scenario(Scenario(duration_s=8.0, seed=3, mode="closed"))
+
+
+@settings(max_examples=60, deadline=None)
+@given(poses=st.lists(POSES, min_size=1, max_size=20))
+def test_batch_gaps_equal_the_probe_geometry(poses: list[tuple[float, float, float]]) -> None:
+    kin = StageKinematics.default()
+    got = ProbeMap(kin).gaps(np.array(poses))
+    want = np.array([kin.probes.probes_from_pose(p) for p in poses])  # type: ignore[arg-type]
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
+
+
+def test_batch_pose_is_the_applied_model() -> None:
+    rng = np.random.default_rng(0)
+    ext = rng.uniform(0, 10, size=(50, 3))
+    quad = QuadraticModel(StageKinematics.default().jacobian, rng.normal(0, 2e-3, (3, 6)),
+                          DEFAULT_STROKE)  # fmt: skip
+    default = StageKinematics.default()
+    for kin in (default, StageKinematics.from_model(quad, default.probes)):
+        want = kin.exact.forward(ext)
+        np.testing.assert_allclose(ProbeMap(kin).pose(ext), want, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("order", [0, 1, 2, 3])
+def test_residual_map_features_are_the_monomials(order: int) -> None:
+    g = np.random.default_rng(1).uniform(0, 10, size=(7, 3))
+    u = (g - 5.0) / 5.0
+    terms = [t for d in range(1, order + 1)
+             for t in itertools.combinations_with_replacement(range(3), d)]  # fmt: skip
+    want = [np.ones(7)] + [np.prod(u[:, list(t)], axis=1) for t in terms]
+    got = ResidualMap.zero(order).features(g)
+    np.testing.assert_allclose(got, np.stack(want, 1), rtol=1e-14)
+
+
+@settings(max_examples=25, deadline=None)
+@given(cuts=st.lists(st.integers(1, 1999), max_size=6, unique=True))
+def test_batches_carry_the_state(recording: Recording, cuts: list[int]) -> None:
+    """However the rows are cut into batches, the residuals are those of one batch."""
+    rows = recording.slice(1000, 3000)
+    whole = TwinModel(StageKinematics.default()).step(
+        rows.t_s, rows.targets_um, rows.gauges_um, rows.probes_um
+    )
+    model = TwinModel(StageKinematics.default())
+    parts = []
+    for a, b in itertools.pairwise([0, *sorted(cuts), len(rows)]):
+        p = rows.slice(a, b)
+        parts.append(model.step(p.t_s, p.targets_um, p.gauges_um, p.probes_um))
+    for name in ("gauge_um", "probe_um", "pose", "gauge_var_um2", "probe_scale"):
+        got = np.concatenate([getattr(r, name) for r in parts])
+        np.testing.assert_allclose(got, getattr(whole, name), rtol=1e-12, atol=1e-15)
+
+
+def test_identify_recovers_known_taps() -> None:
+    rng = np.random.default_rng(4)
+    true = ServoModel(
+        np.array([[0.6, 0.2, 0.05, 0.0], [0.5, 0.1, 0.0, 0.0], [0.4, 0.3, 0.1, 0.02]])
+    )
+    targets = np.cumsum(rng.normal(0, 0.5, size=(5000, 3)) * (rng.random((5000, 1)) < 0.05), 0)
+    pred = true.predict(targets, true.history(targets[0]))
+    gauges = pred.gauges_um + rng.normal(0, 1e-3, size=targets.shape)
+    np.testing.assert_allclose(identify(targets, gauges, 4).lag, true.lag, atol=2e-3)
+
+
+def test_the_plants_servo_is_identified_again() -> None:
+    """``PLANT_1KHZ`` came from one run; another seed and loop mode finds the same."""
+    rec = run_scenario(Scenario(duration_s=20.0, seed=17, mode="closed"))
+    got = identify(rec.targets_um, rec.gauges_um, PLANT_1KHZ.taps, skip=16)
+    np.testing.assert_allclose(got.lag, PLANT_1KHZ.lag, atol=0.01)
+    assert np.all(got.lag[:, 0] > 0.45)  # half of a change is followed within its tick
+
+
+def test_residual_at_rest_is_the_readings_noise(recording: Recording) -> None:
+    """Settled, the gauge residual is the gauge's 2 nm noise (the servo model is right)."""
+    rows = recording.slice(1000, len(recording))
+    res = TwinModel(StageKinematics.default()).step(rows.t_s, rows.targets_um, rows.gauges_um,
+                                                    rows.probes_um)  # fmt: skip
+    pred = PLANT_1KHZ.predict(rows.targets_um, PLANT_1KHZ.history(rows.targets_um[0]))
+    rest = np.abs(pred.changes_um).max(axis=(1, 2)) < 1e-3
+    assert rest.sum() > 1000
+    assert np.std(res.gauge_um[rest], axis=0) == pytest.approx([0.002] * 3, rel=0.15)
+
+
+@pytest.mark.parametrize(
+    ("column", "value", "message"),
+    [
+        ("targets_um", np.nan, "finite"),
+        ("probes_um", np.inf, "finite"),
+        ("gauges_um", None, r"gauges_um must have shape \(5, 3\)"),
+    ],
+)
+def test_bad_rows_are_refused(column: str, value: float | None, message: str) -> None:
+    rows = {"targets_um": np.ones((5, 3)), "gauges_um": np.ones((5, 3)),
+            "probes_um": np.full((5, 3), 500.0)}  # fmt: skip
+    rows[column] = np.ones((4, 3)) if value is None else rows[column].copy()
+    if value is not None:
+        rows[column][2, 1] = value
+    with pytest.raises(ValueError, match=message):
+        TwinModel(StageKinematics.default()).step(np.arange(5) * 1e-3, **rows)
+
+
+def test_a_servo_model_needs_three_rows_of_finite_taps() -> None:
+    with pytest.raises(ValueError, match="3 x n taps"):
+        ServoModel(np.zeros((2, 4)))
+    with pytest.raises(ValueError, match="finite"):
+        ServoModel(np.full((3, 4), np.nan))
