@@ -160,7 +160,29 @@ def _play(
             run.stop()
             return "cancelled", "cancelled by request", min(duration, now - t0)
         if not run.running():
-            return "completed", None, duration
+            return _why_stopped(console, now - t0, duration)
+
+
+# A generator seen stopped this much before the path's end was stopped by someone else:
+# more than a poll and the link's round trip, less than any path worth playing.
+_EARLY_S = 0.1
+
+
+def _why_stopped(
+    console: StageConsole, elapsed_s: float, duration_s: float
+) -> tuple[str, str | None, float]:
+    """The generator stopped: completed, or cancelled when a halt stopped it (the halt's
+    #24 reaches the controller before its tick publishes ``halted``) or it stopped early."""
+    with console.loop.gate.lock:
+        halted, fault = console.loop.gate.halted, console.loop.gate.fault
+    if halted or fault is not None:
+        return "cancelled", fault or "stopped by a halt", min(duration_s, elapsed_s)
+    if elapsed_s < duration_s - _EARLY_S:
+        return "cancelled", (
+            f"the controller's wave generator stopped at {elapsed_s:.2f} s of "
+            f"{duration_s:.2f} s, not by this console"
+        ), elapsed_s  # fmt: skip
+    return "completed", None, duration_s
 
 
 def _record(

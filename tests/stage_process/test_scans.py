@@ -239,6 +239,26 @@ def test_a_halt_stops_the_wave_generator_at_once(tmp_path: Path) -> None:
     assert snap.halted
 
 
+def test_a_generator_stopped_by_someone_else_is_not_reported_completed(tmp_path: Path) -> None:
+    with running_emulator() as emu:
+        opts = {"address": f"127.0.0.1:{emu.port}"}
+        svc = StageService(Settings(data_dir=tmp_path, realtime=False, stage="gcs",
+                                    stage_options=opts))  # type: ignore[arg-type]  # fmt: skip
+        svc.start()
+        try:
+            scan_id = _start(svc, lines=40)
+            _until(lambda: svc.store.scan(scan_id)["progress"].get("phase") == "running",
+                   what="the generator")  # fmt: skip
+            emu.device.execute("WGO 1 0 2 0 3 0")  # another client of the controller
+            assert emu.device.error == 0
+            rec = _finished(svc, scan_id)
+        finally:
+            svc.stop()
+    assert rec["status"] == "cancelled"
+    assert "wave generator stopped at" in rec["message"]
+    assert "not by this console" in rec["message"]
+
+
 @pytest.mark.slow
 def test_a_path_longer_than_the_wave_tables_is_refused_before_anything_moves(
     tmp_path: Path,
