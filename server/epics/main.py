@@ -90,8 +90,9 @@ async def serve(
         for circuit in list(context.circuits):  # caproto leaves clients' sockets open
             circuit.client.close()
     finally:
-        try:  # a stream read may swallow the first cancel (3.11's wait_for): bounded
-            await asyncio.wait_for(link.stop(), _STOP_S)
+        try:  # bounded: the IOC exits even if the stage process stopped answering
+            async with asyncio.timeout(_STOP_S):
+                await link.stop()
         except TimeoutError:
             log.warning("the link to the stage process did not stop within %g s", _STOP_S)
 

@@ -207,7 +207,8 @@ class AxisRecord:
 
     async def _until_settled(self, done: asyncio.Future[None]) -> None:
         try:
-            await asyncio.wait_for(asyncio.shield(done), SETTLE_TIMEOUT_S)
+            async with asyncio.timeout(SETTLE_TIMEOUT_S):
+                await asyncio.shield(done)
         except TimeoutError:
             raise TimeoutError(
                 f"{self.pvname} not on target within {SETTLE_TIMEOUT_S:g} s"

@@ -87,7 +87,8 @@ class StageLink(PortBase):
 
     async def wait_ready(self, timeout_s: float) -> bool:
         with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(self._ready.wait(), timeout_s)
+            async with asyncio.timeout(timeout_s):
+                await self._ready.wait()
         return self._down is None
 
     @property
@@ -167,7 +168,8 @@ class StageLink(PortBase):
         reader, writer = await _open(self._command_path)
         try:
             writer.write(framing.encode({"op": ops.HELLO.name, "args": {}}))
-            reply, rows = await asyncio.wait_for(_read_reply(reader), ops.CALL_TIMEOUT_S)
+            async with asyncio.timeout(ops.CALL_TIMEOUT_S):
+                reply, rows = await _read_reply(reader)
             hello = ops.decode_result(ops.HELLO, reply, rows)
             # A stage process this link has not met since it last had one: a restart, whose
             # own events (its start, the restart itself) came before anyone subscribed.
@@ -177,7 +179,8 @@ class StageLink(PortBase):
             args = ops.encode_args(ops.SUBSCRIBE, subscribe)
             writer.write(framing.encode({"op": ops.SUBSCRIBE.name, "args": args}))
             while True:
-                message = await asyncio.wait_for(_read_frame(reader), _STREAM_STALE_S)
+                async with asyncio.timeout(_STREAM_STALE_S):
+                    message = await _read_frame(reader)
                 await self._take(message)
         finally:
             writer.close()
@@ -226,9 +229,11 @@ class StageLink(PortBase):
         conn = self._pool.pop() if self._pool else None
         try:
             if conn is None:
-                conn = await asyncio.wait_for(_open(self._command_path), _CONNECT_S)
+                async with asyncio.timeout(_CONNECT_S):
+                    conn = await _open(self._command_path)
             conn[1].write(request)
-            reply, rows = await asyncio.wait_for(_read_reply(conn[0]), deadline_s)
+            async with asyncio.timeout(deadline_s):
+                reply, rows = await _read_reply(conn[0])
         except TimeoutError:
             if conn is not None:
                 conn[1].close()
@@ -260,7 +265,8 @@ class StageLink(PortBase):
                 pass
         conn = None
         try:
-            conn = await asyncio.wait_for(_open(self._halt_path), _HALT_TIMEOUT_S)
+            async with asyncio.timeout(_HALT_TIMEOUT_S):
+                conn = await _open(self._halt_path)
         except (OSError, TimeoutError) as exc:
             log.error("halt from %s could not be sent: %r", source, exc)
             raise NotConnectedError(
@@ -273,9 +279,11 @@ class StageLink(PortBase):
         sent_ms: float | None = None
         try:
             conn[1].write(line)
-            await asyncio.wait_for(conn[1].drain(), _HALT_TIMEOUT_S)
+            async with asyncio.timeout(_HALT_TIMEOUT_S):
+                await conn[1].drain()
             sent_ms = (time.perf_counter() - t0) * 1e3
-            ack = await asyncio.wait_for(conn[0].readexactly(1), _HALT_TIMEOUT_S)
+            async with asyncio.timeout(_HALT_TIMEOUT_S):
+                ack = await conn[0].readexactly(1)
         except (OSError, TimeoutError, asyncio.IncompleteReadError) as exc:
             conn[1].close()
             log.error("halt from %s not confirmed by the stage process: %r", source, exc)

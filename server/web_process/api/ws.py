@@ -134,7 +134,8 @@ class StreamClient:
             self.wake.clear()
             # Woken behind a full transport: wait for it to drain, however many states the
             # broadcaster offers meanwhile (each replaces the last).
-            await asyncio.wait_for(writer.writable(), _SEND_TIMEOUT_S)
+            async with asyncio.timeout(_SEND_TIMEOUT_S):
+                await writer.writable()
             if not writer.open():
                 return  # the peer left: the receiver ends the stream
             self._write_pending(writer)
@@ -149,15 +150,18 @@ class StreamClient:
             await self.wake.wait()
             self.wake.clear()
             while self.events:
-                await asyncio.wait_for(self.ws.send_text(self.events.popleft()), _SEND_TIMEOUT_S)
+                async with asyncio.timeout(_SEND_TIMEOUT_S):
+                    await self.ws.send_text(self.events.popleft())
             if self.last_word is not None:
                 message, code, reason = self.last_word
-                await asyncio.wait_for(self.ws.send_text(message), _SEND_TIMEOUT_S)
+                async with asyncio.timeout(_SEND_TIMEOUT_S):
+                    await self.ws.send_text(message)
                 await self.ws.close(code=code, reason=reason)
                 return
             state, self.state = self.state, None
             if state is not None:
-                await asyncio.wait_for(self.ws.send_text(state), _SEND_TIMEOUT_S)
+                async with asyncio.timeout(_SEND_TIMEOUT_S):
+                    await self.ws.send_text(state)
 
 
 class Broadcaster:
