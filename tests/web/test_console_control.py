@@ -3,6 +3,7 @@ up, the one who lost it told, and the way back after a HALT visible to every ope
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -90,3 +91,47 @@ def test_after_a_halt_every_operator_sees_how_to_recover(two: tuple[Console, Con
     expect(a.page.get_by_role("status", name="Stage state")).to_have_text("ready")
     b.page.get_by_role("button", name="Release control").click()
     expect(b.page.get_by_role("button", name="Control", exact=True)).to_have_text("control: free")
+
+
+@pytest.mark.timeout(300)
+def test_a_read_of_control_answered_after_a_newer_event_does_not_undo_it(
+    browser: Any, live: str
+) -> None:
+    """The page reads control as its stream goes live, while events already flow: an answer
+    that comes back after a control event is older than the event, and is read again."""
+    held: list[tuple[Any, Any]] = []
+    reads: list[str] = []
+
+    def hold_the_first_read(route: Any) -> None:
+        if route.request.method != "GET":
+            route.continue_()
+            return
+        reads.append(route.request.url)
+        if held:
+            route.continue_()
+        else:
+            held.append((route, route.fetch()))  # answered now, delivered after the claim
+
+    a = open_console(browser, live, view3d=False)
+    b = open_console(
+        browser, live, lambda page: page.route("**/api/control", hold_the_first_read), view3d=False
+    )
+    try:
+        deadline = time.monotonic() + 30
+        while not held:
+            assert time.monotonic() < deadline, "page b never read control"
+            b.page.wait_for_timeout(20)
+        _take(a, "alice")
+        pill_b = b.page.get_by_role("button", name="Control", exact=True)
+        expect(pill_b).to_have_text("control: alice")  # the event
+        route, answer = held[0]
+        assert answer.json()["holder"] != "alice"  # the read was answered before the claim
+        route.fulfill(response=answer)
+        while len(reads) < 2:
+            assert time.monotonic() < deadline + 30, "the stale answer was not read again"
+            b.page.wait_for_timeout(20)
+        expect(pill_b).to_have_text("control: alice")
+    finally:
+        for c in (a, b):
+            c.page.context.close()
+        a.api("POST", "/api/control/claim", force=True)

@@ -19,6 +19,7 @@ export class Control {
     if (this.name && !NAME_RE.test(this.name)) this.name = null;
     setOperator(this.name);
     this.lost = null; // {by, wall_s}: control was taken from this page
+    this.events = 0; // control and run events seen, to tell a stale read from a fresh one
     this.listeners = [];
   }
 
@@ -30,16 +31,25 @@ export class Control {
   onChange(fn) { this.listeners.push(fn); }
 
   async load() {
-    try {
-      const anon = await api("GET", "/api/control", undefined, { anonymous: true });
+    // A control event that lands while this read is out is newer than its answer (the
+    // read is sent when the stream goes live, as the events start): read again after it.
+    for (let tries = 0; tries < 5; tries++) {
+      const seen = this.events;
+      let anon;
+      try {
+        anon = await api("GET", "/api/control", undefined, { anonymous: true });
+      } catch (_) { return; }
       this.anonymous = anon.you;
+      if (this.events !== seen) continue;
       this.holder = anon.holder;
       this.run = anon.run;
-    } catch (_) { return; }
+      break;
+    }
     this.render();
   }
 
   onEvent(ev) {
+    if (ev.kind === "control" || ev.kind.startsWith("run_")) this.events++;
     if (ev.kind === "control") {
       const d = ev.data || {};
       this.holder = d.holder ?? null;
