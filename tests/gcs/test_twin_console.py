@@ -87,7 +87,7 @@ def test_a_probe_gain_on_the_controller_is_named_within_a_second(tmp_path: Path)
         mover.until(lambda: time.monotonic() > normal_until, 5.0, "end of the normal moves")
         assert _twin_alarms(client) == [], (
             _twin_alarms(client),
-            client.get("/api/state").json()["stats"],
+            client.get("/api/twin").json(),
         )
         emu.device.execute("EMU GAIN 5 1.02")  # probe 2 (input channel 5) reads 2 % more
         assert emu.device.error == 0
