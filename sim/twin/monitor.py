@@ -21,7 +21,7 @@ from typing import Literal
 import numpy as np
 
 from sim.kinematics import StageKinematics
-from sim.twin.calibrate import REST_GAUGE_UM, Calibration, calibrate, rest_points
+from sim.twin.calibrate import MIN_REST_ROWS, REST_GAUGE_UM, Calibration, calibrate, rest_points
 from sim.twin.detect import Detector, DetectorConfig, Level, Thresholds, TwinAlarm
 from sim.twin.fast import CompiledTwin
 from sim.twin.model import PROBE_LAGS, Residuals, TwinModel, gauge_changes
@@ -144,7 +144,8 @@ class TwinMonitor:
             window = window[window[:, 0] >= window[-1, 0] - cfg.max_calibration_s]
             span = float(window[-1, 0] - window[0, 0])
         self._window = [window]
-        if span < cfg.calibration_s:
+        # A loop slowed by its link or its machine records fewer rows: wait for enough.
+        if span < cfg.calibration_s or window.shape[0] < MIN_REST_ROWS:
             return
         rate = (window.shape[0] - 1) / span
         history = np.repeat(window[:1, 4:7], PROBE_LAGS, 0)
@@ -154,8 +155,11 @@ class TwinMonitor:
         self._fit(window)
 
     def _fit(self, window: FloatArray) -> None:
-        cal = calibrate(self.kinematics, window[:, 0], window[:, 1:4], window[:, 4:7],
-                        window[:, 7:10], self.config.servo_taps, self.config.map_order)  # fmt: skip
+        cols = window[:, 0], window[:, 1:4], window[:, 4:7], window[:, 7:10]
+        try:
+            cal = calibrate(self.kinematics, *cols, self.config.servo_taps, self.config.map_order)
+        except ValueError:  # too little rest in it yet (calibrate's contract): collect on
+            return
         self._use(cal)
         # the model's memory from the window's last rows, run without the tests: the
         # first of them may be mid-move, and must not count as a residual judged

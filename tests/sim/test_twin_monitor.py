@@ -170,3 +170,21 @@ def test_a_calibration_that_ends_mid_move_raises_nothing() -> None:
         p = rec.slice(s, s + 100)
         alarms += mon.update(p.t_s, p.targets_um, p.gauges_um, p.probes_um).alarms
     assert alarms == []
+
+
+def test_a_slow_loop_calibrates_once_it_has_the_rows_instead_of_failing(
+    recording: Recording,
+) -> None:
+    """Rows at ~143 Hz (a loop held back by its link on a loaded machine): 20 s of them
+    hold fewer rows at rest than the calibration needs, so the twin keeps calibrating until
+    they are enough, instead of raising (which stopped the stage process's twin for good)."""
+    slow = Recording(*(a[::7] for a in (recording.t_s, recording.targets_um,
+                                        recording.gauges_um, recording.probes_um,
+                                        recording.true_pose)))  # fmt: skip
+    mon = TwinMonitor(KIN, config=TwinConfig(calibration_s=20.0))
+    states = feed(mon, slow, batch=10)
+    assert "monitoring" in states
+    calibrating_until_s = slow.t_s[10 * states.index("monitoring")] - slow.t_s[0]
+    assert 21.0 < calibrating_until_s < 40.0
+    assert mon.calibration is not None
+    assert mon.calibration.rate_hz == pytest.approx(1000 / 7, rel=1e-3)
