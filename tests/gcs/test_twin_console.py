@@ -61,6 +61,13 @@ class WallMover:
             return
         time.sleep(float(self.rng.uniform(0.05, 0.5)))
 
+    def settle(self) -> None:
+        """One more move, waited for until it is on target: the stage at rest."""
+        s = self.console.stage.info.stroke
+        ext = self.rng.uniform(s.min_um + 0.5, s.max_um - 0.5, size=3)
+        move_id = self.console.request_move(self.console.loop.pose_at(tuple(ext)), "test")
+        self.console.wait_on_target(move_id, 5.0)
+
     def until(self, done: Any, timeout_s: float, what: str) -> float:
         """Keep moving until ``done()``; the wall time it took."""
         t0 = time.monotonic()
@@ -89,9 +96,16 @@ def test_a_probe_gain_on_the_controller_is_named_within_a_second(tmp_path: Path)
             _twin_alarms(client),
             client.get("/api/twin").json(),
         )
+        # At rest, held as long as the longest hold of the moves, then moving on: on a
+        # loaded machine the rows of a move that starts as the fault appears are timed
+        # loosely enough to be taken for an actuator's stroke (see docs/twin.md).
+        mover.settle()
+        t0 = time.monotonic()
         emu.device.execute("EMU GAIN 5 1.02")  # probe 2 (input channel 5) reads 2 % more
         assert emu.device.error == 0
-        took = mover.until(lambda: bool(_twin_alarms(client)), 3.0, "twin_alarm event")
+        time.sleep(0.5)
+        mover.until(lambda: bool(_twin_alarms(client)), 3.0, "twin_alarm event")
+        took = time.monotonic() - t0
         alarms = _twin_alarms(client)
         print(f"EMU GAIN 5 1.02: {alarms[-1]['data']} in the event log after {took:.2f} s")
         assert alarms[-1]["data"]["signal"] == "probe_2"
