@@ -108,6 +108,7 @@ def test_a_probe_gain_on_the_controller_is_named_within_a_second(tmp_path: Path)
         took = time.monotonic() - t0
         alarms = _twin_alarms(client)
         print(f"EMU GAIN 5 1.02: {alarms[-1]['data']} in the event log after {took:.2f} s")
+        print("all:", [(a["data"]["signal"], a["data"]["fault"], a["data"]["t_s"]) for a in alarms])
         assert alarms[-1]["data"]["signal"] == "probe_2"
         assert took < 1.0 + 0.5  # the second, and at most one hold of the moves
         body = client.get("/api/twin").json()
