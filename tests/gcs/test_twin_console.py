@@ -31,7 +31,7 @@ CALIBRATION_S = 20.0
 @contextmanager
 def console(emu: EmulatorServer, data_dir: Path, **overrides: Any) -> Iterator[TestClient]:
     settings = Settings(
-        stage="gcs", stage_options={"address": f"127.0.0.1:{emu.port}", "timeout_s": 0.5},
+        stage="gcs", stage_options={"address": f"127.0.0.1:{emu.port}"},
         data_dir=data_dir, view3d=False, realtime=False, loop_hz=500,
         twin_calibration_s=CALIBRATION_S, **overrides,
     )  # fmt: skip
@@ -73,6 +73,8 @@ class WallMover:
         t0 = time.monotonic()
         while not done():
             assert time.monotonic() - t0 < timeout_s, f"no {what} within {timeout_s} s"
+            fault = self.console.snapshot().fault
+            assert fault is None, f"the console faulted while waiting for {what}: {fault}"
             self.step()
         return time.monotonic() - t0
 
@@ -86,6 +88,7 @@ def _monitoring(client: TestClient) -> bool:
     return bool(client.get("/api/twin").json()["state"] == "monitoring")
 
 
+@pytest.mark.timeout(300)  # the calibration may take 150 s on a loaded machine
 def test_a_probe_gain_on_the_controller_is_named_within_a_second(tmp_path: Path) -> None:
     with running_emulator(seed=4) as emu, console(emu, tmp_path) as client:
         mover = WallMover(client, seed=4)

@@ -39,8 +39,10 @@ def test_the_live_console_and_the_virtual_clock_agree_on_table_iii(
     virtual = random_points(11, seed, loops=("closed",)).loops["closed"]
     assert virtual.mean_true_abs_error is not None
     paper_gamma = paper.TABLE3_MEAN_ABS_ERROR["closed"]["gamma_urad"]
-    # The probes' own noise (0.14 µrad rms) sets the measured mean: 0.11 ± 0.03 over 11 points.
-    assert abs(measured["gamma_urad"] - virtual.mean_abs_error.gamma_urad) < 0.08, measured
+    # The probes' own noise (0.14 µrad rms) sets the measured mean: 0.11 ± 0.025 over 11
+    # points, drawn independently on each clock, so the two differ by 0.036 rms: 4 of those.
+    # (A run that read its points too early is caught by the truth below, not by this.)
+    assert abs(measured["gamma_urad"] - virtual.mean_abs_error.gamma_urad) < 0.15, measured
     assert measured["gamma_urad"] < 1.6 * paper_gamma, measured
     # The truth is far inside it on both clocks (first-report reads left it at ~0.25 µrad).
     assert true["gamma_urad"] < 0.1, true
