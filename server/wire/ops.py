@@ -1,7 +1,8 @@
 """The one table of operations between the web process and the stage process.
 
-Each operation is declared here once: its name, its arguments (a frozen dataclass), its
-result (a codec), the refusals it may raise and what it does. The stage process's server
+Each operation is declared here once: its name, its arguments (a frozen dataclass of
+``server.wire.op_args``), its result (a codec), the refusals it may raise and what it
+does. The stage process's server
 (``server.wire.serve.Dispatcher``, handlers in ``server.stage_process.endpoint``) and the
 web side's links (``server.wire.link.StageLink`` over Unix sockets,
 ``server.wire.local.LocalLink`` in one process) are both built from ``OPS``, and
@@ -14,12 +15,11 @@ connection into the stream of snapshots and events.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Generic, Literal, TypeVar
 
 from pydantic import TypeAdapter, ValidationError
 
-from server.common.calibrations import Version
 from server.common.errors import (
     CalibrationError,
     ControlError,
@@ -29,10 +29,8 @@ from server.common.errors import (
     NotConnectedError,
     SettleTimeoutError,
 )
-from server.common.run_specs import RunSpec
-from server.common.scan_specs import ScanIn
 from server.common.snapshot import StateSnapshot
-from server.common.stage_info import ControllerRecord, StageInfo
+from server.common.stage_info import ControllerRecord
 from server.common.store import StorageError
 from server.common.twin_status import TwinStatus
 from server.wire.codec import (
@@ -47,12 +45,36 @@ from server.wire.codec import (
     WindowCodec,
     error_from_wire,
 )
-from sim.types import FloatArray, Pose
+from server.wire.op_args import WINDOW_MAX_ROWS as WINDOW_MAX_ROWS
+from server.wire.op_args import Axis as Axis
+from server.wire.op_args import CalibrationArgs as CalibrationArgs
+from server.wire.op_args import ClaimArgs as ClaimArgs
+from server.wire.op_args import ControllerSetArgs as ControllerSetArgs
+from server.wire.op_args import Hello as Hello
+from server.wire.op_args import JogArgs as JogArgs
+from server.wire.op_args import JogResult as JogResult
+from server.wire.op_args import LoopModeName as LoopModeName
+from server.wire.op_args import ModeArgs as ModeArgs
+from server.wire.op_args import MoveArgs as MoveArgs
+from server.wire.op_args import MoveIdArgs as MoveIdArgs
+from server.wire.op_args import NoArgs as NoArgs
+from server.wire.op_args import RefusalArgs as RefusalArgs
+from server.wire.op_args import RevertArgs as RevertArgs
+from server.wire.op_args import RunCancelArgs as RunCancelArgs
+from server.wire.op_args import RunStartArgs as RunStartArgs
+from server.wire.op_args import ScanStartArgs as ScanStartArgs
+from server.wire.op_args import ScanStopArgs as ScanStopArgs
+from server.wire.op_args import ServoArgs as ServoArgs
+from server.wire.op_args import ServoResult as ServoResult
+from server.wire.op_args import Source as Source
+from server.wire.op_args import SubscribeArgs as SubscribeArgs
+from server.wire.op_args import TwinArgs as TwinArgs
+from server.wire.op_args import WaitArgs as WaitArgs
+from server.wire.op_args import WindowArgs as WindowArgs
+from sim.types import FloatArray
 
 A = TypeVar("A")
 R = TypeVar("R")
-Axis = Literal["x", "y", "gamma"]
-LoopModeName = Literal["open", "closed"]
 Transport = Literal["command", "halt", "stream"]
 CALL_TIMEOUT_S = 5.0  # a command the stage process does not answer by then: 503
 WAIT_MARGIN_S = 5.0  # a wait may take this much longer than its own timeout
@@ -76,145 +98,6 @@ class Op(Generic[A, R]):
         if self.waits:
             return float(getattr(args, "timeout_s")) + WAIT_MARGIN_S  # noqa: B009
         return CALL_TIMEOUT_S
-
-
-# --- arguments ------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class NoArgs:
-    """An operation that takes nothing."""
-
-
-@dataclass(frozen=True)
-class Source:
-    """Who asks (an identity of ``server.common.identity``, labelled)."""
-
-    source: str
-
-
-@dataclass(frozen=True)
-class MoveArgs:
-    pose: Pose
-    source: str
-    controller_record: bool = False  # also the controller's own record of it (GCS DRR?)
-
-
-@dataclass(frozen=True)
-class JogArgs:
-    axis: Axis
-    step: float  # µm for x and y, µrad for gamma
-    source: str
-
-
-@dataclass(frozen=True)
-class JogResult:
-    pose: Pose
-    move_id: int
-
-
-@dataclass(frozen=True)
-class ModeArgs:
-    mode: LoopModeName
-    source: str
-
-
-@dataclass(frozen=True)
-class ServoArgs:
-    pzts: tuple[int, ...]  # 1-3
-    on: bool
-    source: str
-
-
-@dataclass(frozen=True)
-class ServoResult:
-    servo_on: tuple[bool, bool, bool]  # PZT 1-3, read back
-
-
-@dataclass(frozen=True)
-class WaitArgs:
-    move_id: int
-    timeout_s: float
-
-
-@dataclass(frozen=True)
-class MoveIdArgs:
-    move_id: int
-
-
-@dataclass(frozen=True)
-class RunStartArgs:
-    spec: RunSpec
-    source: str
-
-
-@dataclass(frozen=True)
-class RunCancelArgs:
-    run_id: int
-    source: str
-
-
-@dataclass(frozen=True)
-class RefusalArgs:
-    source: str
-    reason: str
-    pose: Pose
-
-
-@dataclass(frozen=True)
-class ClaimArgs:
-    source: str
-    force: bool = False
-
-
-# A window the web side asks for comes decimated to at most this many rows, and names each
-# column once: what it costs the stage process is bounded by what it returns.
-WINDOW_MAX_ROWS = 20_000
-
-
-@dataclass(frozen=True)
-class WindowArgs:
-    since_s: float | None
-    until_s: float | None
-    columns: list[str] | None
-    max_rows: int = WINDOW_MAX_ROWS
-
-
-@dataclass(frozen=True)
-class ControllerSetArgs:
-    changes: dict[str, float]
-    source: str
-
-
-@dataclass(frozen=True)
-class CalibrationArgs:
-    model: dict[str, Any]
-    source: str
-    validation: dict[str, Any] | None = None
-
-
-@dataclass(frozen=True)
-class RevertArgs:
-    version: Version
-    source: str
-
-
-@dataclass(frozen=True)
-class SubscribeArgs:
-    hz: float = 100.0
-    since_seq: int | None = None  # events after this one first (None: from now on)
-
-
-@dataclass(frozen=True)
-class Hello:
-    """What the web side needs once: the process, the stage, the kinematics, the clock."""
-
-    process: dict[str, Any]
-    info: StageInfo
-    kinematics: dict[str, Any]
-    rate_hz: float
-    clock: Literal["wall", "virtual"]
-    epoch: str = field(default="")  # the stage process's identity: its events' numbering
 
 
 # --- the table --------------------------------------------------------------------------
@@ -418,19 +301,6 @@ SUBSCRIBE: Op[SubscribeArgs, StateSnapshot] = Op(
 )
 
 
-@dataclass(frozen=True)
-class ScanStartArgs:
-    scan: ScanIn
-    source: str
-    kinematics_version: int  # the version the web side verified the path against
-
-
-@dataclass(frozen=True)
-class ScanStopArgs:
-    scan_id: int
-    source: str
-
-
 SCAN_START: Op[ScanStartArgs, int] = Op(
     "scan_start",
     ScanStartArgs,
@@ -449,11 +319,6 @@ SCAN_ACTIVE: Op[NoArgs, int | None] = Op(
     "scan_active", NoArgs, Plain(int | None), (), "the id of the scan in progress",
     changes_state=False,
 )  # fmt: skip
-
-
-@dataclass(frozen=True)
-class TwinArgs:
-    since_s: float | None = None  # the pose residual's history after this loop time
 
 
 TWIN: Op[TwinArgs, TwinStatus] = Op(
