@@ -72,6 +72,18 @@ class ConsoleWebSocket(WebSocketsSansIOProtocol):
         self.scope.setdefault("extensions", {})[EXTENSION] = {"writer": FrameWriter(self)}
         await super().run_asgi()
 
+    def shutdown(self) -> None:
+        # uvicorn answers a close the peer began without marking a close as sent; a server
+        # stopping in that window sent a second close, which websockets refuses
+        # (InvalidState), and the exception ended the server's thread mid-shutdown. The
+        # closing handshake is done then: only the transport is left to close.
+        if self.handshake_complete and not self.close_sent and self.conn.state is not State.OPEN:
+            self.close_sent = True
+            self.stop_keepalive()
+            self.transport.close()
+            return
+        super().shutdown()
+
 
 def frame_writer(scope: Mapping[str, Any]) -> FrameWriter | None:
     """The connection's ``FrameWriter``, or None under a server without one (a test client)."""
