@@ -258,7 +258,11 @@ def test_a_stopping_console_never_looks_live_again(
         expect(page.get_by_role("status", name="Connection")).to_have_text("disconnected")
         page.wait_for_timeout(2500)  # the reconnect attempts of the next seconds
         rows = page.evaluate("() => window.__texts")
-        grey = min(w for el, t, w in rows if el == "conn" and t == "disconnected" and w > start)
+        # Grey from the first text after the stop that is not "connected": "stage process
+        # away" (its stage process stops first) or "disconnected".
+        greys = [w for el, t, w in rows if el == "conn" and t != "connected" and w > start]
+        assert greys, [r for r in rows if r[2] > start - 1.0]
+        grey = min(greys)
         after = {el: texts_between(page, el, grey, time.time()) for el in PILLS}
         assert "connected" not in after["conn"], after
         assert "on target" not in after["ontarget"], after
