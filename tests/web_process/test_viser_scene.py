@@ -7,7 +7,7 @@ import math
 import socket
 import stat
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -215,6 +215,18 @@ def test_a_hidden_tab_lowers_only_its_own_pages_view(client: TestClient, scene: 
     assert client.get("/api/view/page-two-key").json()["viewers"] == 2
 
 
+def _render_until(scene: StageScene, done: Callable[[], bool], what: str) -> None:
+    """Render until ``done()``: the scene reads the web side's snapshot, which follows the
+    stage process's by up to one stream period."""
+    deadline = time.monotonic() + 5.0
+    while True:
+        scene.render(force=True)
+        if done():
+            return
+        assert time.monotonic() < deadline, f"not {what} within 5 s"
+        time.sleep(0.01)
+
+
 def test_a_running_scan_is_drawn_in_the_base_plane_and_gone_after_it(
     client: TestClient, scene: StageScene, view: View, loop: StageConsole
 ) -> None:
@@ -223,10 +235,9 @@ def test_a_running_scan_is_drawn_in_the_base_plane_and_gone_after_it(
     started = client.post("/api/scans", json=body)
     assert started.status_code == 201, started.text
     scan_id = started.json()["id"]
-    loop.loop.wait_until(lambda s: s.owner == f"run:scan-{scan_id}", 1.0)
-    scene.render(force=True)
+    assert loop.loop.wait_until(lambda s: s.owner == f"run:scan-{scan_id}", 10.0)
     path = view.handles["scan_path"]
-    assert path.visible
+    _render_until(scene, lambda: bool(path.visible), "the scan's path drawn")
     pts = np.asarray(path.points)
     k = view.drawn_factor
     # The raster's x-y extent, drawn at the frame's scale (µm → mm as the platform is).
@@ -238,6 +249,5 @@ def test_a_running_scan_is_drawn_in_the_base_plane_and_gone_after_it(
     )
     assert mid_mm == pytest.approx(centre * k / 1000, abs=0.2 * 4.0 * k / 1000)
     client.post(f"/api/scans/{scan_id}/stop")
-    loop.loop.wait_until(lambda s: s.owner is None, 5.0)
-    scene.render(force=True)
-    assert not view.handles["scan_path"].visible
+    assert loop.loop.wait_until(lambda s: s.owner is None, 10.0)
+    _render_until(scene, lambda: not view.handles["scan_path"].visible, "the path gone")
