@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +19,7 @@ from server.common.errors import FaultError, LimitError
 from server.common.scan_specs import ScanIn
 from server.common.settings import Settings
 from server.common.store import scan_files
-from server.emulator import Firmware
+from server.emulator import EmulatorServer, Firmware
 from server.stage_process.service import StageService
 from server.stage_process.stream_feed import StreamFeed, samples_seen
 from sim import control_law as law
@@ -183,23 +184,30 @@ def test_the_recorder_rows_map_back_to_the_samples_they_streamed() -> None:
     assert np.isnan(measured[7:]).all()  # not streamed
 
 
+@contextmanager
+def _on_emulator(data_dir: Path, **emulator: Any) -> Iterator[tuple[EmulatorServer, StageService]]:
+    """An emulated controller and a stage service on it (wall clock), stopped after."""
+    with running_emulator(**emulator) as emu:
+        opts = {"address": f"127.0.0.1:{emu.port}"}
+        svc = StageService(Settings(data_dir=data_dir, realtime=False, stage="gcs",
+                                    stage_options=opts))  # type: ignore[arg-type]  # fmt: skip
+        svc.start()
+        try:
+            yield emu, svc
+        finally:
+            svc.stop()
+
+
 @pytest.mark.slow
 def test_a_raster_played_by_the_wave_generator_completes_and_its_record_is_read_back(
     tmp_path: Path,
 ) -> None:
-    with running_emulator() as emu:
-        opts = {"address": f"127.0.0.1:{emu.port}"}
-        svc = StageService(Settings(data_dir=tmp_path, realtime=False, stage="gcs",
-                                    stage_options=opts))  # type: ignore[arg-type]  # fmt: skip
-        svc.start()
-        try:
-            mark = len(emu.device.received)
-            scan_id = _start(svc, lines=4)
-            rec = _finished(svc, scan_id)
-            sent = list(emu.device.received)[mark:]
-            snap = svc.console.snapshot()
-        finally:
-            svc.stop()
+    with _on_emulator(tmp_path) as (emu, svc):
+        mark = len(emu.device.received)
+        scan_id = _start(svc, lines=4)
+        rec = _finished(svc, scan_id)
+        sent = list(emu.device.received)[mark:]
+        snap = svc.console.snapshot()
     assert (rec["status"], rec["method"]) == ("completed", "wave"), rec["message"]
     # While the generator owned the axes the console sent no MOV (error 73 otherwise).
     go = next(i for i, c in enumerate(sent) if c.startswith("WGO 1 1"))
@@ -219,41 +227,27 @@ def test_a_raster_played_by_the_wave_generator_completes_and_its_record_is_read_
 
 @pytest.mark.slow
 def test_a_halt_stops_the_wave_generator_at_once(tmp_path: Path) -> None:
-    with running_emulator() as emu:
-        opts = {"address": f"127.0.0.1:{emu.port}"}
-        svc = StageService(Settings(data_dir=tmp_path, realtime=False, stage="gcs",
-                                    stage_options=opts))  # type: ignore[arg-type]  # fmt: skip
-        svc.start()
-        try:
-            scan_id = _start(svc, lines=40)
-            _until(lambda: svc.store.scan(scan_id)["progress"].get("phase") == "running",
-                   what="the generator")  # fmt: skip
-            svc.console.halt("bob")
-            _until(lambda: emu.device.execute_byte(9) == b"0", 1.0, "#24 to stop the generators")
-            rec = _finished(svc, scan_id)
-            snap = svc.console.snapshot()
-        finally:
-            svc.stop()
+    with _on_emulator(tmp_path) as (emu, svc):
+        scan_id = _start(svc, lines=40)
+        _until(lambda: svc.store.scan(scan_id)["progress"].get("phase") == "running",
+               what="the generator")  # fmt: skip
+        svc.console.halt("bob")
+        _until(lambda: emu.device.execute_byte(9) == b"0", 1.0, "#24 to stop the generators")
+        rec = _finished(svc, scan_id)
+        snap = svc.console.snapshot()
     assert rec["status"] == "cancelled"
     assert rec["message"] == "stopped by a halt"
     assert snap.halted
 
 
 def test_a_generator_stopped_by_someone_else_is_not_reported_completed(tmp_path: Path) -> None:
-    with running_emulator() as emu:
-        opts = {"address": f"127.0.0.1:{emu.port}"}
-        svc = StageService(Settings(data_dir=tmp_path, realtime=False, stage="gcs",
-                                    stage_options=opts))  # type: ignore[arg-type]  # fmt: skip
-        svc.start()
-        try:
-            scan_id = _start(svc, lines=40)
-            _until(lambda: svc.store.scan(scan_id)["progress"].get("phase") == "running",
-                   what="the generator")  # fmt: skip
-            emu.device.execute("WGO 1 0 2 0 3 0")  # another client of the controller
-            assert emu.device.error == 0
-            rec = _finished(svc, scan_id)
-        finally:
-            svc.stop()
+    with _on_emulator(tmp_path) as (emu, svc):
+        scan_id = _start(svc, lines=40)
+        _until(lambda: svc.store.scan(scan_id)["progress"].get("phase") == "running",
+               what="the generator")  # fmt: skip
+        emu.device.execute("WGO 1 0 2 0 3 0")  # another client of the controller
+        assert emu.device.error == 0
+        rec = _finished(svc, scan_id)
     assert rec["status"] == "cancelled"
     assert "wave generator stopped at" in rec["message"]
     assert "not by this console" in rec["message"]
@@ -263,16 +257,9 @@ def test_a_generator_stopped_by_someone_else_is_not_reported_completed(tmp_path:
 def test_a_path_longer_than_the_wave_tables_is_refused_before_anything_moves(
     tmp_path: Path,
 ) -> None:
-    with running_emulator(firmware=Firmware(wave_table_points=100)) as emu:
-        opts = {"address": f"127.0.0.1:{emu.port}"}
-        svc = StageService(Settings(data_dir=tmp_path, realtime=False, stage="gcs",
-                                    stage_options=opts))  # type: ignore[arg-type]  # fmt: skip
-        svc.start()
-        try:
-            mark = len(emu.device.received)
-            with pytest.raises(LimitError, match=r"tables hold 100 \(WMS\?\)"):
-                _start(svc, lines=4)
-            sent = list(emu.device.received)[mark:]
-        finally:
-            svc.stop()
+    with _on_emulator(tmp_path, firmware=Firmware(wave_table_points=100)) as (emu, svc):
+        mark = len(emu.device.received)
+        with pytest.raises(LimitError, match=r"tables hold 100 \(WMS\?\)"):
+            _start(svc, lines=4)
+        sent = list(emu.device.received)[mark:]
     assert not any(c.startswith(("MOV ", "WAV ", "WGO ")) for c in sent)
