@@ -230,12 +230,15 @@ def _render_until(scene: StageScene, done: Callable[[], bool], what: str) -> Non
 def test_a_running_scan_is_drawn_in_the_base_plane_and_gone_after_it(
     client: TestClient, scene: StageScene, view: View, loop: StageConsole
 ) -> None:
-    body = {"pattern": "raster", "size_um": [4.0, 4.0], "lines": 8, "points_per_line": 20,
+    # 20 s of loop time: on the virtual clock the scan steps the loop itself, as fast as
+    # the CPU goes, and a 1.6 s scan could end before this test looked at it.
+    body = {"pattern": "raster", "size_um": [4.0, 4.0], "lines": 100, "points_per_line": 20,
             "line_rate_hz": 5.0}  # fmt: skip
     started = client.post("/api/scans", json=body)
     assert started.status_code == 201, started.text
     scan_id = started.json()["id"]
-    assert loop.loop.wait_until(lambda s: s.owner == f"run:scan-{scan_id}", 10.0)
+    held = loop.loop.wait_until(lambda s: s.owner == f"run:scan-{scan_id}", 10.0)
+    assert held, client.get(f"/api/scans/{scan_id}").json()
     path = view.handles["scan_path"]
     _render_until(scene, lambda: bool(path.visible), "the scan's path drawn")
     pts = np.asarray(path.points)
