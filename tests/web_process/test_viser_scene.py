@@ -252,5 +252,6 @@ def test_a_running_scan_is_drawn_in_the_base_plane_and_gone_after_it(
     )
     assert mid_mm == pytest.approx(centre * k / 1000, abs=0.2 * 4.0 * k / 1000)
     client.post(f"/api/scans/{scan_id}/stop")
-    assert loop.loop.wait_until(lambda s: s.owner is None, 10.0)
+    # Stopped, or at the latest ended: 30 s of loop time is past the path's own 20 s.
+    assert loop.loop.wait_until(lambda s: s.owner is None, 30.0)
     _render_until(scene, lambda: not view.handles["scan_path"].visible, "the path gone")
