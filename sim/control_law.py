@@ -27,8 +27,9 @@ One update at the outer rate, per DOF (x µm, y µm, γ µrad):
 4. **Feed-forward** targets = clip(J⁻¹ (r + c)) (Figure 6's inverse Jacobian).
 5. **On target** per DOF (as GCS's ONT?): the move has finished, |setpoint − p̂| is within
    the tolerance (GCS 0x07000900) for the settling window (0x07000901), with p̂ = J·gauge
-   (+ ê in closed loop, a complementary estimate: gauge-fast, probe-accurate) and, in
-   closed loop, ê known to a third of the tolerance.
+   (+ ê in closed loop, a complementary estimate: gauge-fast, probe-accurate; − c in open
+   loop, the correction held since a closed → open switch, zero after any open-loop
+   move) and, in closed loop, ê known to a third of the tolerance.
 
 **Streamed reference** (a scan path, ``S_STREAM`` set): instead of the quintic, r(t) is
 given every update with its velocity ṙ and acceleration r̈ (``S_SPOS`` … ``S_SACC``,
@@ -185,7 +186,9 @@ def control_law_step(
         if closed:
             c -= alpha * (est + c)
             st[S_CORR + i] = c
-        pose = m + est if closed else m
+        # Open loop: J·gauge less a correction still held from the closed loop (c ≈ −ê,
+        # learnt at this very point), so pose, error and on-target agree with the command.
+        pose = m + est if closed else m - c
         tol = cfg[C_TOL + i]
         inside = (not moving) and abs(st[S_GOAL + i] - pose) <= tol
         if closed:

@@ -102,6 +102,29 @@ def test_switching_mode_does_not_jump_the_targets() -> None:
         assert_allclose(after, before, atol=5e-3)  # one easing step, not a jump
 
 
+def test_after_closed_to_open_at_rest_the_stage_holds_and_is_on_target() -> None:
+    """The correction held after the switch is part of the open-loop command, so the
+    pose estimate, the error and on-target agree with it (the stage does not move)."""
+    stage, ctrl = SimulatedStage(seed=4), Controller()
+    ctrl.set_mode("closed")
+    ctrl.set_setpoint(POSE)
+    _run(stage, ctrl, 0.4)
+    held = np.asarray(ctrl.correction)
+    assert np.any(np.abs(held) > np.array(ctrl.config.tolerance))  # the case that failed
+    true_before = np.asarray(stage.readings().true_pose)
+    ctrl.set_mode("open")
+    r = stage.readings()
+    out = ctrl.update(r.strain_um, r.sensor_pose, 0.001)
+    on = _run(stage, ctrl, 0.1)
+    assert on[-1]
+    assert_allclose(stage.readings().true_pose, true_before, atol=0.05)  # held, not moved
+    tol = np.array(ctrl.config.tolerance)
+    assert np.all(np.abs(np.subtract(out.pose_estimate, out.reference)) <= tol)
+    ctrl.set_setpoint(Pose(1.0, 1.0, -300.0))  # the next open-loop move drops what was held
+    _run(stage, ctrl, 0.4)
+    assert_allclose(ctrl.correction, (0.0, 0.0, 0.0))
+
+
 def test_no_windup_at_the_stroke_limit() -> None:
     """A sensor that lies (offset of −30 µrad) drives PZTs to their limit: nothing
     integrates the pose error, so the correction stays at the estimated model error however

@@ -60,12 +60,6 @@ def test_a_halt_shows_within_a_second_and_says_how_to_recover(console: Console) 
     expect(guide).to_be_hidden()  # nothing to recover from
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the server: after closed → open the held correction c stays in the targets "
-    "(J⁻¹(r + c)) while open-loop on target compares J·gauge with r alone, so the stage "
-    "reports 'not on target' for good (sim/control_law.py, on-target step)",
-)
 def test_after_a_closed_to_open_switch_the_page_is_on_target_within_a_second(
     console: Console,
 ) -> None:
