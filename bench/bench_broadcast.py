@@ -9,8 +9,10 @@ p50/p99/max (from the request's write to its whole answer), REST answers/s, fram
 per second (min/median), the CPU % of the web process, the stage process and this load
 generator (``/proc/<pid>/stat``), and the stage loop's worst lateness p99 over the run.
 ``--junk`` also posts a 1 MB body every 0.5 s (and one of 50 MB) with httpx and counts the
-413s against closed connections. ``--curve`` sweeps the clients (``--curve-clients``) at
-the fixed rate and prints clients against web CPU and ping p99.
+413s against closed connections (httpx's time includes sending the whole body), and the
+same bodies from a raw socket that reads while it sends (``raw_413_*``: headers to the
+answer's status line, the server's own answer time). ``--curve`` sweeps the clients
+(``--curve-clients``) at the fixed rate and prints clients against web CPU and ping p99.
 
 The load generator is one asyncio process (uvloop when installed; raw HTTP/1.1 on streams
 for REST, the ``websockets`` client for ``/ws``) and it shares the machine's cores with the
@@ -25,6 +27,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import gc
 import os
 import resource
 import signal
@@ -73,6 +76,7 @@ class Run:
     frames: list[int] = field(default_factory=list)
     lateness_p99_ms: list[float] = field(default_factory=list)
     junk: list[tuple[str, float]] = field(default_factory=list)
+    junk_raw: list[tuple[str, float]] = field(default_factory=list)
 
 
 class RawHttp:
@@ -184,6 +188,42 @@ async def junk(url: str, stop: asyncio.Event, run: Run) -> None:
         await asyncio.sleep(0.5)
 
 
+async def junk_raw(host: str, port: int, stop: asyncio.Event, run: Run) -> None:
+    """The same bodies on a raw socket that reads while it sends, as curl does: the time
+    from the request's headers to the answer's status line, so the server's answer time,
+    not the client's upload of a body it was refused."""
+    n = 0
+    while not stop.is_set():
+        size = 50_000_000 if n == 3 else len(_JUNK_MB)
+        n += 1
+        reader, writer = await asyncio.open_connection(host, port)
+        head = (f"POST /api/move HTTP/1.1\r\nHost: {host}:{port}\r\n"
+                f"Content-Type: application/json\r\nContent-Length: {size}\r\n\r\n")  # fmt: skip
+
+        async def body(writer: asyncio.StreamWriter = writer, left: int = size) -> None:
+            chunk = b" " * 65_536
+            with contextlib.suppress(OSError):
+                while left > 0:
+                    writer.write(chunk[: min(left, len(chunk))])
+                    left -= len(chunk)
+                    await writer.drain()
+
+        t0 = time.perf_counter()
+        writer.write(head.encode())
+        sending = asyncio.create_task(body())
+        try:
+            status = (await asyncio.wait_for(reader.readline(), 10)).split()
+            run.junk_raw.append((status[1].decode() if len(status) > 1 else "closed",
+                                 time.perf_counter() - t0))  # fmt: skip
+        except (OSError, TimeoutError) as exc:
+            run.junk_raw.append((type(exc).__name__, time.perf_counter() - t0))
+        sending.cancel()
+        with contextlib.suppress(asyncio.CancelledError, OSError):
+            await sending
+        writer.close()
+        await asyncio.sleep(0.5)
+
+
 async def window(
     url: str, clients: int, rate: float, seconds: float, with_junk: bool, pids: tuple[int, int]
 ) -> dict[str, Any]:
@@ -206,7 +246,13 @@ async def window(
     spawn(lateness(url, stop, run))
     if with_junk:
         spawn(junk(url, stop, run))
+        spawn(junk_raw(host, int(port), stop, run))
     await asyncio.sleep(1.0)  # the load running before the window opens
+    # This generator's own full collections (200 clients' worth of objects) paused it for
+    # 30-50 ms, and every reply waiting meanwhile counted as the console's latency.
+    gc.collect()
+    gc.freeze()
+    gc.disable()
     run.ping_s.clear()
     run.answers = run.errors = 0
     web0, stage0, own0, t0 = cpu_s(web_pid), cpu_s(stage_pid), own_cpu_s(), time.perf_counter()
@@ -216,6 +262,8 @@ async def window(
     elapsed = time.perf_counter() - t0
     web1, stage1, own1 = cpu_s(web_pid), cpu_s(stage_pid), own_cpu_s()
     answers, pings = run.answers, list(run.ping_s)
+    gc.enable()
+    gc.unfreeze()
     stop.set()
     results = await asyncio.gather(*tasks, return_exceptions=True)
     failures = [r for r in results if isinstance(r, BaseException)]
@@ -248,6 +296,12 @@ async def window(
         out["junk_413"] = len(refused)
         out["junk_other"] = sorted({s for s, _ in run.junk if s != "413"})
         out["junk_413_max_ms"] = max(refused, default=float("nan")) * 1e3
+        answered = [t for st, t in run.junk_raw if st == "413"]
+        out["raw_sent"] = len(run.junk_raw)
+        out["raw_413"] = len(answered)
+        out["raw_other"] = sorted({st for st, _ in run.junk_raw if st != "413"})
+        out["raw_413_p50_ms"] = float(np.percentile(answered, 50)) * 1e3 if answered else None
+        out["raw_413_max_ms"] = max(answered, default=float("nan")) * 1e3
     return out
 
 

@@ -15,6 +15,7 @@ is all there is then.
 from __future__ import annotations
 
 import asyncio
+import gc
 import json
 import logging
 import socket
@@ -55,11 +56,22 @@ async def close_streams(app: FastAPI) -> int:
 
 
 class ConsoleServer(uvicorn.Server):
-    """uvicorn, stopping the state streams before every other connection."""
+    """uvicorn, stopping the state streams before every other connection. With
+    ``freeze_gc``, what exists once the app has started (the modules, the app, the 3D
+    scene: hundreds of thousands of objects) is moved out of the collector's generations,
+    so a full collection under load walks only what came after, not all of it (measured
+    in ``docs/performance.md``: the pings' tail)."""
 
-    def __init__(self, config: uvicorn.Config, app: FastAPI) -> None:
+    def __init__(self, config: uvicorn.Config, app: FastAPI, freeze_gc: bool = False) -> None:
         super().__init__(config)
         self._console_app = app
+        self._freeze_gc = freeze_gc
+
+    async def startup(self, sockets: list[socket.socket] | None = None) -> None:
+        await super().startup(sockets)
+        if self._freeze_gc and not self.should_exit:
+            gc.collect()
+            gc.freeze()
 
     async def shutdown(self, sockets: list[socket.socket] | None = None) -> None:
         try:
@@ -72,13 +84,19 @@ class ConsoleServer(uvicorn.Server):
 
 
 def console_server(
-    app: FastAPI, host: str, port: int, log_level: str = "info", max_connections: int | None = None
+    app: FastAPI,
+    host: str,
+    port: int,
+    log_level: str = "info",
+    max_connections: int | None = None,
+    freeze_gc: bool = False,
 ) -> ConsoleServer:
     """The server ``microstage serve`` and the tests run ``app`` on (``max_connections``: at
-    most this many open at once; by default what the process's descriptors allow)."""
+    most this many open at once; by default what the process's descriptors allow;
+    ``freeze_gc``: for a process of its own, see ``ConsoleServer``)."""
     config = uvicorn.Config(
         app, host=host, port=port, log_level=log_level, lifespan="on", **uvicorn_limits()
     )
     limit = connection_limit() if max_connections is None else max_connections
     config.max_connections = limit  # type: ignore[attr-defined]  # read by ConsoleH11
-    return ConsoleServer(config, app)
+    return ConsoleServer(config, app, freeze_gc)

@@ -21,7 +21,7 @@ def main() -> int:
     from server.web_process.app import create_app
 
     app = create_app(settings)
-    console_server(app, settings.host, settings.port).run()
+    console_server(app, settings.host, settings.port, freeze_gc=True).run()
     return 0
 
 
