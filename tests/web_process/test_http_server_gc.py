@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import gc
 import threading
-import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -13,6 +12,7 @@ from fastapi import FastAPI
 
 from server.web_process.http_server import ConsoleServer, console_server
 from server.web_process.testing import free_port
+from tests.gcs.fixtures import wait_until
 
 
 @contextmanager
@@ -28,22 +28,15 @@ def _running(freeze_gc: bool) -> Iterator[ConsoleServer]:
         gc.unfreeze()
 
 
-def _wait(condition: object, timeout_s: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():  # type: ignore[operator]
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.01)
-
-
 def test_freeze_gc_freezes_once_started() -> None:
     gc.unfreeze()
     with _running(freeze_gc=True) as server:
-        _wait(lambda: gc.get_freeze_count() > 0)
+        wait_until(lambda: gc.get_freeze_count() > 0, 10.0, "the freeze after start-up")
         assert server.started
 
 
 def test_without_it_nothing_is_frozen() -> None:
     gc.unfreeze()
     with _running(freeze_gc=False) as server:
-        _wait(lambda: server.started)
+        wait_until(lambda: server.started, 10.0, "the server's start")
         assert gc.get_freeze_count() == 0
