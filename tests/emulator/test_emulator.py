@@ -245,7 +245,6 @@ def test_one_write_is_answered_from_one_instant_of_the_servo(
         values = [float(v.split(b"=")[1]) for v in lines.split(b"\n") if b"=" in v]
         assert len(values) == 3
         assert values[0] < 1.0  # read at the MOV's own instant: not yet moved
-        assert values[1] == values[0], values
-        assert abs(values[2] - values[0]) < 0.01, values
+        assert values[1] == values[0] and abs(values[2] - values[0]) < 0.01, values
         monkeypatch.setattr(emu.device, "execute", real)
         wait_until(lambda: _value(emu.device, "POS? 1") > 9.9, 2.0, "the move")  # it runs
