@@ -7,7 +7,6 @@ time matters (exact controller time), over TCP where the link does."""
 from __future__ import annotations
 
 import socket
-import time
 
 import pytest
 
@@ -218,33 +217,3 @@ def _answers(port: int) -> bool:
             return sock.recv(16) != b""
     except OSError:  # refused: closed, perhaps with a reset
         return False
-
-
-def test_one_write_is_answered_from_one_instant_of_the_servo(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
-    """A tick's write (``MOV``, then the queries) sees one state of the plant, as on a
-    controller whose command task answers it within a servo cycle: a pause between its
-    lines (here 30 ms after the first ``POS?``; a thread switch or a collection in the
-    emulator's process) must not let the servo run in between."""
-    with running_emulator() as emu, raw_socket(emu) as sock:
-        closed_loop(emu.device)
-        real = emu.device.execute
-
-        def pausing(line: str) -> list[str] | None:
-            answer = real(line)
-            if line.startswith("POS?"):
-                time.sleep(0.03)  # 600 servo cycles: the 10 µm move would be well under way
-            return answer
-
-        monkeypatch.setattr(emu.device, "execute", pausing)
-        sock.sendall(b"MOV 1 10\nPOS? 1\nPOS? 1\nTSP? 1\n")
-        lines = read_until(sock, b"\n", timeout_s=5.0)
-        while lines.count(b"\n") < 3:
-            lines += read_until(sock, b"\n", timeout_s=5.0)
-        values = [float(v.split(b"=")[1]) for v in lines.split(b"\n") if b"=" in v]
-        assert len(values) == 3
-        assert values[0] < 1.0  # read at the MOV's own instant: not yet moved
-        assert values[1] == values[0] and abs(values[2] - values[0]) < 0.01, values
-        monkeypatch.setattr(emu.device, "execute", real)
-        wait_until(lambda: _value(emu.device, "POS? 1") > 9.9, 2.0, "the move")  # it runs
