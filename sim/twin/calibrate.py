@@ -114,14 +114,15 @@ def _widen(q: FloatArray, b: FloatArray, dof: int) -> float:
     return float(2.0**hi)
 
 
-def _gauge_noise(residual: FloatArray, changes_um: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """σ at rest (3,) and the widened blur (3, n) of the gauge residuals (N, 3)."""
-    rest = np.abs(changes_um).max(axis=2) < REST_TARGET_UM  # (N, 3)
+def _gauge_noise(residual: FloatArray, sizes_um: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """σ at rest (3,) and the widened blur (3, n) of the gauge residuals (N, 3), from the
+    sizes of the target changes on the taps (N, 3, n: ``ServoPrediction.sizes_um``)."""
+    rest = sizes_um.max(axis=2) < REST_TARGET_UM  # (N, 3)
     sigma = np.array([np.sqrt(np.mean(np.square(residual[rest[:, i], i]))) for i in range(3)])
-    blur = np.zeros((3, changes_um.shape[2]))
+    blur = np.zeros((3, sizes_um.shape[2]))
     for i in range(3):
         moving = ~rest[:, i]
-        x = np.abs(changes_um[moving, i, :])
+        x = sizes_um[moving, i, :]
         q = np.square(residual[moving, i]) / sigma[i] ** 2
         coef = _blur_fit(x, q - 1.0) if moving.any() else blur[i]  # per µm, of σ²
         blur[i] = coef * sigma[i] ** 2 * _widen(q, x @ coef, 1)
@@ -197,16 +198,16 @@ def calibrate(
         )
     # the state before the first row is not known: the first rows only fill the history
     skip = max(taps, PROBE_LAGS)
-    servo = identify(targets_um, gauges_um, taps, skip=skip)
+    servo = identify(targets_um, gauges_um, taps, skip=skip, t_s=t)
     plain = TwinModel(kinematics, servo, ResidualMap.zero(map_order))
     whole = plain.step(t, targets_um, gauges_um, probes_um)
     targets = np.asarray(targets_um, dtype=np.float64)
-    pred = servo.predict(targets, servo.history(targets[0]))
+    pred = servo.predict(targets, servo.history(targets[0], t[0] - servo.period_s), t)
     moved, rest = _rest(whole.gauges_um, skip)
     res = _after(whole, skip)
     fitted = fit_map(res.gauges_um[rest], res.probe_um[rest], map_order)
     probe_res = res.probe_um - fitted(res.gauges_um)
-    sigma, blur = _gauge_noise(res.gauge_um, pred.changes_um[skip:])
+    sigma, blur = _gauge_noise(res.gauge_um, pred.sizes_um[skip:])
     cov, probe_blur = _probe_noise(probe_res, moved, rest)
     return Calibration(
         servo=servo,

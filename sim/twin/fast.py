@@ -45,7 +45,7 @@ def pack(model: TwinModel, detector: Detector | None) -> tuple[FloatArray, Float
     else:
         parts += [np.zeros(9), np.zeros(9), np.ones(4), np.zeros(9), np.zeros(21), np.zeros(6),
                   np.ones(6)]  # fmt: skip
-    scalars = [rmap.center_um, rmap.scale_um, GAUGE_DEADBAND_UM]
+    scalars = [rmap.center_um, rmap.scale_um, GAUGE_DEADBAND_UM, model.servo.period_s]
     off = np.zeros(kn.N_OFF)
     at = len(scalars)
     for i, part in enumerate(parts):
@@ -53,7 +53,8 @@ def pack(model: TwinModel, detector: Detector | None) -> tuple[FloatArray, Float
         at += part.size
     window = detector.thresholds.step_window if detector is not None else 1
     off[kn.I_TAPS :] = (model.servo.taps, rmap.coef.shape[0], rmap.order, PROBE_LAGS, window,
-                        detector is not None, isinstance(kin, QuadraticModel))  # fmt: skip
+                        detector is not None, isinstance(kin, QuadraticModel),
+                        model.servo.memory)  # fmt: skip
     par = np.concatenate([np.array(scalars, dtype=np.float64), *parts])
     return par, off
 
@@ -68,13 +69,13 @@ class CompiledTwin:
         self.model = model
         self.par, self.off = pack(model, detector)
         window = int(self.off[kn.I_W])
-        self.state = np.zeros(kn.state_size(model.servo.taps, PROBE_LAGS, window))
-        self._started = kn.state_offsets(model.servo.taps, PROBE_LAGS, window)[10]
+        self.state = np.zeros(kn.state_size(model.servo.memory, PROBE_LAGS, window))
+        self._started = kn.state_offsets(model.servo.memory, PROBE_LAGS, window)[10]
 
     def take_memory(self, other: CompiledTwin) -> None:
         """The servo's and the gauges' memory of ``other`` (the same model): this twin
         goes on from where that one stopped, its tests' sums empty."""
-        o = kn.state_offsets(self.model.servo.taps, PROBE_LAGS, int(self.off[kn.I_W]))
+        o = kn.state_offsets(self.model.servo.memory, PROBE_LAGS, int(self.off[kn.I_W]))
         self.state[: o[4]] = other.state[: o[4]]
         self.state[self._started] = other.state[other._started]
 

@@ -9,8 +9,9 @@ carried in one float64 vector: ``TwinModel.step`` and ``Detector`` stay its refe
 everything numba compiles is in this one file (its cache checks only the function's
 own file). Per row, in the order of ``TwinModel.step``:
 
-1. the target change enters the servo's memory: ĝ = T − Σ_j c_j ΔT_{k−j}, and the
-   gauge residual's variance σ² + Σ_j b_j |ΔT_{k−j}| (``sim.twin.servo``, ``NoiseModel``);
+1. the target change and its time enter the servo's memory: ĝ = T − Σ_j c(τ_j) ΔT_{k−j},
+   and the gauge residual's variance σ² + Σ_j b(τ_j) |ΔT_{k−j}|, c and b read between
+   taps at each change's age τ_j in periods (``sim.twin.servo``, ``NoiseModel``);
 2. the gauges' change (less the dead band) enters the probes' memory: the factor on
    their covariance, 1 + Σ_j b_j m_{k−j};
 3. the applied model's pose (A l, + C (l ⊗ l)), its exact gaps (``ProbeMap.gaps``) and
@@ -46,25 +47,28 @@ SIGNATURE_CENTER_UM = 5.0  # the gauges' regressors less mid-stroke: smaller sum
 # integer offsets into the parameters (``off``), built by ``sim.twin.fast.pack``
 (F_LAG, F_BLUR, F_SIG, F_A, F_C, F_N, F_PERP, F_NP, F_G0, F_PQ, F_RINV, F_COEF, F_PBLUR,
  F_WHITE, F_MATCH, F_LIM, F_Q, F_PA, F_K, F_H) = range(20)  # fmt: skip
-# integers: taps, features, map order, probe lags, step window, detect, quadratic
-(I_TAPS, I_FEAT, I_ORDER, I_LAGS, I_W, I_DETECT, I_QUAD) = range(20, 27)  # fmt: skip
-N_OFF = 27
-# scalars at the start of the parameters
-P_CENTER, P_SCALE, P_DEAD = 0, 1, 2
+# integers: taps, features, map order, probe lags, step window, detect, quadratic, the
+# servo's memory in rows
+(I_TAPS, I_FEAT, I_ORDER, I_LAGS, I_W, I_DETECT, I_QUAD, I_MEM) = range(20, 28)  # fmt: skip
+N_OFF = 28
+# scalars at the start of the parameters (the servo's period in s)
+P_CENTER, P_SCALE, P_DEAD, P_PERIOD = 0, 1, 2, 3
 _URAD = 1e-6
 
 
-def state_size(taps: int, lags: int, window: int) -> int:
+def state_size(memory: int, lags: int, window: int) -> int:
     """Length of the state vector (``state_offsets``)."""
-    return state_offsets(taps, lags, window)[11]
+    return state_offsets(memory, lags, window)[11]
 
 
-def _state_offsets(taps: int, lags: int, window: int) -> tuple[int, ...]:
-    """last target 3, target changes taps x 3 (oldest first), last gauge 3, gauge moves
+def _state_offsets(memory: int, lags: int, window: int) -> tuple[int, ...]:
+    """last target 3, target changes memory x 3 (oldest first), last gauge 3, gauge moves
     lags, NIS terms window x 4, their sums 4, the ring's position, CUSUMs 12, their runs'
-    first rows 12, the gain sums N_GAIN, rows seen, started; and the end."""
+    first rows 12, the gain sums N_GAIN, rows seen, started; the end; and the changes'
+    times (memory, oldest first) between the changes and the last gauge."""
     dt = 3
-    lastg = dt + 3 * taps
+    times = dt + 3 * memory
+    lastg = times + memory
     moves = lastg + 3
     nis = moves + lags
     sums = nis + 4 * window
@@ -74,27 +78,39 @@ def _state_offsets(taps: int, lags: int, window: int) -> tuple[int, ...]:
     gain = run + 12
     row = gain + N_GAIN
     started = row + 1
-    return (0, dt, lastg, moves, nis, sums, pos, cus, run, row, started, started + 1, gain)
+    return (0, dt, lastg, moves, nis, sums, pos, cus, run, row, started, started + 1, gain,
+            times)  # fmt: skip
 
 
-def _servo(st: FloatArray, par: FloatArray, off: FloatArray, tg: FloatArray, k: int,
-           out: FloatArray, o: FloatArray) -> None:  # fmt: skip
+def _servo(st: FloatArray, par: FloatArray, off: FloatArray, t: FloatArray, tg: FloatArray,
+           k: int, out: FloatArray, o: FloatArray) -> None:  # fmt: skip
     """Step 1 for row k into out[k]; o are the state offsets."""
-    n = int(off[I_TAPS])
+    n, mem = int(off[I_TAPS]), int(off[I_MEM])
     lag, blur, sig = int(off[F_LAG]), int(off[F_BLUR]), int(off[F_SIG])
-    dt = int(o[1])
+    dt, times = int(o[1]), int(o[13])
+    for j in range(mem - 1):  # shift: oldest first
+        st[times + j] = st[times + j + 1]
+    st[times + mem - 1] = t[k]
     for i in range(3):
         change = tg[k, i] - st[i]
         st[i] = tg[k, i]
-        for j in range(n - 1):  # shift: oldest first
+        for j in range(mem - 1):
             st[dt + 3 * j + i] = st[dt + 3 * (j + 1) + i]
-        st[dt + 3 * (n - 1) + i] = change
+        st[dt + 3 * (mem - 1) + i] = change
         track = 0.0
         var = par[sig + i] * par[sig + i]
-        for j in range(n):
-            d = st[dt + 3 * (n - 1 - j) + i]  # lag j
-            track += par[lag + n * i + j] * d
-            var += par[blur + n * i + n - 1 - j] * abs(d)  # blur: oldest lag first
+        for j in range(mem):  # newest first, until a change is older than the taps
+            age = (t[k] - st[times + mem - 1 - j]) / par[P_PERIOD]
+            if age >= n:
+                break
+            d = st[dt + 3 * (mem - 1 - j) + i]
+            m = max(int(age), 0)
+            f = age - m
+            track += (1.0 - f) * par[lag + n * i + m] * d
+            var += (1.0 - f) * par[blur + n * i + n - 1 - m] * abs(d)  # blur: oldest tap first
+            if m + 1 < n:
+                track += f * par[lag + n * i + m + 1] * d
+                var += f * par[blur + n * i + n - 2 - m] * abs(d)
         out[k, 6 + i] = tg[k, i] - track
         out[k, 3 + i] = var
 
@@ -317,10 +333,10 @@ def _probe_gain_sums(st: FloatArray, par: FloatArray, off: FloatArray, k: int,
 def _rows(t: FloatArray, tg: FloatArray, g: FloatArray, p: FloatArray, par: FloatArray,
           off: FloatArray, st: FloatArray, out: FloatArray) -> None:  # fmt: skip
     """Steps 1-4 for every row of the batch, in place (see the module docstring)."""
-    n, lags, w = int(off[I_TAPS]), int(off[I_LAGS]), int(off[I_W])
-    o = np.empty(13)
-    offsets = _state_offsets(n, lags, w)
-    for i in range(13):
+    mem, lags, w = int(off[I_MEM]), int(off[I_LAGS]), int(off[I_W])
+    o = np.empty(14)
+    offsets = _state_offsets(mem, lags, w)
+    for i in range(14):
         o[i] = offsets[i]
     sc = np.empty(9)
     started, row = int(o[10]), int(o[9])
@@ -329,8 +345,12 @@ def _rows(t: FloatArray, tg: FloatArray, g: FloatArray, p: FloatArray, par: Floa
             for i in range(3):
                 st[i] = tg[k, i]
                 st[int(o[2]) + i] = g[k, i]
+                for j in range(mem):
+                    st[int(o[1]) + 3 * j + i] = 0.0
+            for j in range(mem):  # a regular grid before it
+                st[int(o[13]) + j] = t[k] - (mem - j) * par[P_PERIOD]
             st[started] = 1.0
-        _servo(st, par, off, tg, k, out, o)
+        _servo(st, par, off, t, tg, k, out, o)
         _moves(st, par, off, g, k, out, o)
         _probe(st, par, off, g, p, k, out, sc)
         for i in range(3):

@@ -27,7 +27,7 @@ import numpy as np
 
 from sim.kinematics import StageKinematics
 from sim.models import QuadraticModel
-from sim.twin.servo import PLANT_1KHZ, ServoModel
+from sim.twin.servo import PLANT_1KHZ, ServoHistory, ServoModel
 from sim.types import FloatArray
 
 _URAD = 1e-6
@@ -262,7 +262,7 @@ class TwinModel:
         if self.noise.gauge_blur.shape != (3, servo.taps):
             raise ValueError(f"gauge_blur must have shape (3, {servo.taps}) for this servo")
         self.probe_map = ProbeMap(kinematics)
-        self._targets: FloatArray | None = None
+        self._targets: ServoHistory | None = None
         self._gauges = np.zeros((PROBE_LAGS, 3))
 
     def reset(self) -> None:
@@ -281,10 +281,10 @@ class TwinModel:
         a tick the twin can judge)."""
         t, targets, gauges, probes = check_rows(t_s, targets_um, gauges_um, probes_um)
         if self._targets is None:
-            self._targets = self.servo.history(targets[0])
+            self._targets = self.servo.history(targets[0], t[0] - self.servo.period_s)
             self._gauges = np.repeat(gauges[:1], PROBE_LAGS, 0)
-        servo = self.servo.predict(targets, self._targets)
-        self._targets = servo.history_um
+        servo = self.servo.predict(targets, self._targets, t)
+        self._targets = servo.history
         moved = gauge_changes(self._gauges, gauges)
         self._gauges = np.concatenate([self._gauges, gauges])[-PROBE_LAGS:]
         nm = self.noise
@@ -296,7 +296,7 @@ class TwinModel:
             probe_um=probe_res,
             pose=probe_res @ self.probe_map.rest_inverse.T,
             gauge_var_um2=nm.gauge_sigma_um**2
-            + np.einsum("kij,ij->ki", np.abs(servo.changes_um), nm.gauge_blur),
+            + np.einsum("kij,ij->ki", servo.sizes_um, nm.gauge_blur),
             probe_scale=1.0 + moved @ nm.probe_blur,
             predicted_gauge_um=servo.gauges_um,
             displacement_um=gaps - self.probe_map.stand_off_um,

@@ -4,6 +4,7 @@ and it gives the same rows however a stream is cut into batches."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -45,9 +46,22 @@ def test_the_plant_loaded_numba() -> None:
     assert COMPILED
 
 
-@pytest.mark.parametrize("quadratic", [False, True])
+def late_ticks(t_s: np.ndarray, seed: int = 5) -> np.ndarray:
+    """``t_s`` with a tick in 40 late by 0.5-3 periods and the next one short (the loop
+    regaining its grid), as a loaded machine's wall clock records them."""
+    rng = np.random.default_rng(seed)
+    period = float(np.median(np.diff(t_s)))
+    dt = np.full(t_s.size - 1, period)
+    late = np.flatnonzero(rng.random(dt.size - 1) < 1 / 40)
+    dt[late] += rng.uniform(0.5, 3.0, late.size) * period
+    dt[late + 1] = rng.uniform(0.2, 0.9, late.size) * period
+    return np.concatenate([[t_s[0]], t_s[0] + np.cumsum(dt)])
+
+
+@pytest.mark.parametrize(("quadratic", "times"), [(False, "grid"), (True, "grid"),
+                                                  (False, "late ticks")])  # fmt: skip
 def test_residuals_equal_the_numpy_model(calibration: Calibration, recording: Recording,
-                                         quadratic: bool) -> None:  # fmt: skip
+                                         quadratic: bool, times: str) -> None:  # fmt: skip
     kin = KIN
     if quadratic:
         c = np.random.default_rng(2).normal(0, 2e-3, (3, 6))
@@ -55,6 +69,8 @@ def test_residuals_equal_the_numpy_model(calibration: Calibration, recording: Re
             QuadraticModel(KIN.jacobian, c, DEFAULT_STROKE), KIN.probes
         )
     rec = recording.slice(30_000, 36_000)
+    if times == "late ticks":
+        rec = dataclasses.replace(rec, t_s=late_ticks(rec.t_s))
     ref = calibration.model(kin).step(rec.t_s, rec.targets_um, rec.gauges_um, rec.probes_um)
     out = run(CompiledTwin(calibration.model(kin)), rec)
     pairs = [("gauge_um", kn.O_RG), ("gauge_var_um2", kn.O_VG), ("predicted_gauge_um", kn.O_PG),

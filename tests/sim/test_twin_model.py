@@ -85,6 +85,61 @@ def test_identify_recovers_known_taps() -> None:
     np.testing.assert_allclose(identify(targets, gauges, 4).lag, true.lag, atol=2e-3)
 
 
+# a step response that is linear between its taps: read between them, it is exact
+BROKEN_LINE = ServoModel(np.array([[1.0, 0.45, 0.1, 0.02], [0.8, 0.3, 0.05, 0.0],
+                                   [1.0, 0.6, 0.2, 0.05]]), period_s=2e-3)  # fmt: skip
+
+
+def _irregular_ticks(n: int, period_s: float, seed: int) -> np.ndarray:
+    """Tick times of a loop on a loaded wall clock: mostly a period apart, one in 30 late
+    by up to 3 periods and the next one soon after, to regain the grid."""
+    rng = np.random.default_rng(seed)
+    dt = np.full(n, period_s)
+    late = np.flatnonzero(rng.random(n - 1) < 1 / 30)
+    dt[late] += rng.uniform(0.5, 3.0, late.size) * period_s
+    dt[late + 1] = rng.uniform(0.2, 0.9, late.size) * period_s
+    return np.cumsum(dt)
+
+
+def _steps(n: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.cumsum(rng.normal(0, 2.0, size=(n, 3)) * (rng.random((n, 1)) < 0.05), 0)
+
+
+def test_late_ticks_are_judged_by_the_time_since_each_change() -> None:
+    """Gauges read at irregular times from a servo running on its own clock: the model
+    that counts a change's age in periods predicts them exactly, one counting ticks
+    misses by a large part of each move; and the taps are identified from such rows."""
+    t = _irregular_ticks(6000, 2e-3, seed=8)
+    targets = _steps(t.size, seed=9)
+    start = BROKEN_LINE.history(targets[0], t[0] - 2e-3)
+    truth = BROKEN_LINE.predict(targets, start, t)
+    rows = np.arange(6000)
+    by_ticks = BROKEN_LINE.predict(targets, BROKEN_LINE.history(targets[0], -2e-3), rows * 2e-3)
+    by_time = BROKEN_LINE.predict(targets, start, t)
+    late = np.flatnonzero(np.diff(t) > 3e-3) + 1  # the rows after a late tick
+    moved = np.abs(np.diff(targets, axis=0, prepend=targets[:1])).max(axis=1)
+    assert np.abs(by_ticks.gauges_um - truth.gauges_um)[late].max() > 0.2 * moved.max()
+    np.testing.assert_allclose(by_time.gauges_um, truth.gauges_um, atol=1e-12)
+    gauges = truth.gauges_um + np.random.default_rng(10).normal(0, 1e-3, targets.shape)
+    got = identify(targets, gauges, 4, skip=8, t_s=t)
+    assert got.period_s == pytest.approx(2e-3)
+    np.testing.assert_allclose(got.lag, BROKEN_LINE.lag, atol=2e-3)
+    counted = identify(targets, gauges, 4, skip=8)  # as if a period apart: blurred taps
+    miss = np.abs(got.lag - BROKEN_LINE.lag).max()
+    assert np.abs(counted.lag - BROKEN_LINE.lag).max() > 3 * miss
+
+
+def test_on_a_regular_grid_the_age_is_the_tap() -> None:
+    """A period apart, reading between taps is the plain sum Σ_j c_j ΔT_{k−j}."""
+    targets = _steps(500, seed=3)
+    pred = BROKEN_LINE.predict(targets, BROKEN_LINE.history(targets[0]))
+    pad = np.concatenate([np.repeat(targets[:1], 4, 0), targets])
+    d = np.diff(pad, axis=0)
+    want = targets - sum(BROKEN_LINE.lag[:, j] * d[4 - j - 1 : d.shape[0] - j] for j in range(4))
+    np.testing.assert_allclose(pred.gauges_um, want, atol=1e-12)
+
+
 def test_the_plants_servo_is_identified_again() -> None:
     """``PLANT_1KHZ`` came from one run; another seed and loop mode finds the same."""
     rec = run_scenario(Scenario(duration_s=20.0, seed=17, mode="closed"))
@@ -127,3 +182,5 @@ def test_a_servo_model_needs_three_rows_of_finite_taps() -> None:
         ServoModel(np.zeros((2, 4)))
     with pytest.raises(ValueError, match="finite"):
         ServoModel(np.full((3, 4), np.nan))
+    with pytest.raises(ValueError, match="period"):
+        ServoModel(np.zeros((3, 4)), period_s=0.0)
