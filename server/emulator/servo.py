@@ -3,6 +3,8 @@
 A thread wakes every ``chunk_s`` (1 ms) and advances the plant by the servo cycles that
 have passed on the monotonic clock (the servo's sub-steps inside the plant's compiled
 kernel), so the controller's time is real time without a Python call per servo cycle.
+A client's commands first bring it to the instant they arrive (``sync``): a reading is
+of the plant then, not of the last chunk (up to a late wake behind).
 While the data recorder runs, the chunk is cut at every ``RTR``-th cycle since the
 recording began, with a sample there (the phase carries over from chunk to chunk). After
 a stall longer than ``max_catch_up_s`` the missed time is dropped (``stats.dropped_s``)
@@ -86,10 +88,14 @@ class Servo:
         self.on_target = [True, True, True]
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._clock_t0: float | None = None  # monotonic time of cycle 0 (``catch_up``)
+        self._cycles_done = 0
 
     # ----- thread -----
     def start(self) -> None:
         self._stop.clear()
+        with self.lock:  # the clock starts now: no time before it to replay
+            self._clock_t0, self._cycles_done = time.monotonic(), 0
         self._thread = threading.Thread(target=self._run, name="emulator-servo", daemon=True)
         self._thread.start()
 
@@ -101,26 +107,47 @@ class Servo:
 
     def _run(self) -> None:
         # time.sleep, not Event.wait: half the CPU per wake, and stop() only waits a chunk.
-        t0 = time.monotonic()
-        done = 0
-        next_wake = t0 + self.chunk_s
+        next_wake = time.monotonic() + self.chunk_s
         while not self._stop.is_set():
             time.sleep(max(0.0, next_wake - time.monotonic()))
             now = time.monotonic()
             self.stats.max_late_s = max(self.stats.max_late_s, now - next_wake)
             next_wake = max(next_wake + self.chunk_s, now)  # after a stall, no burst of wakes
-            due = int((now - t0) * self.rate_hz) - done
-            if due > self.max_cycles:
-                self.stats.dropped_s += (due - self.max_cycles) / self.rate_hz
-                done += due - self.max_cycles
-                due = self.max_cycles
-            if due <= 0:
-                continue
             with self.lock:
-                self._advance(due)
-            done += due
-            self.stats.wakes += 1
-            self.stats.busy_s += time.monotonic() - now
+                due = self.catch_up(now)
+            if due > 0:
+                self.stats.wakes += 1
+                self.stats.busy_s += time.monotonic() - now
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None
+
+    def sync(self) -> None:
+        """Bring a running servo to this instant (caller holds the lock); a servo stepped
+        by hand (``_advance``, in tests) stays where it is."""
+        if self._thread is not None:
+            self.catch_up()
+
+    def catch_up(self, now: float | None = None) -> int:
+        """Advance the plant by the servo cycles passed on the monotonic clock until ``now``
+        (caller holds the lock); the cycles run. The thread calls it every chunk, and a
+        client's commands before they run, so what they read is the plant at that instant
+        and not up to a chunk (or a late wake) behind it, as a controller whose servo runs
+        at its own rate answers."""
+        now = time.monotonic() if now is None else now
+        if self._clock_t0 is None:
+            self._clock_t0 = now
+        due = int((now - self._clock_t0) * self.rate_hz) - self._cycles_done
+        if due > self.max_cycles:
+            self.stats.dropped_s += (due - self.max_cycles) / self.rate_hz
+            self._cycles_done += due - self.max_cycles
+            due = self.max_cycles
+        if due <= 0:
+            return 0
+        self._advance(due)
+        self._cycles_done += due
+        return due
 
     # ----- the plant (caller holds the lock) -----
     def _advance(self, cycles: int) -> None:

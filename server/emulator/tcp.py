@@ -8,7 +8,8 @@ buffer (``input_line_bytes``) is not executed and stores error 3.
 
 Each client gets a reader thread, which splits the byte stream into lines and single-byte
 commands and executes them in the order they arrive (so #24 acts at once, and after every
-command sent before it), and a sender thread, which sends the answers through the faults
+command sent before it; the commands of one arrival at one instant of the servo, see
+``Session._run_chunk``), and a sender thread, which sends the answers through the faults
 (latency, dropped answers): a slow answer delays the answers behind it, never the
 execution of a stop. The controller's state outlives a connection: a client that
 reconnects finds the targets it left.
@@ -29,6 +30,7 @@ from server.gcs.framing import ENCODING, MAX_LINE_BYTES, SINGLE_BYTES
 
 log = logging.getLogger(__name__)
 _EOF = object()
+CHUNK_LOCK_LINES = 32  # the most lines of one recv run before the servo gets its turn
 
 
 def encode_answer(lines: list[str]) -> bytes:
@@ -77,17 +79,46 @@ class Session:
                 break
             if not data:
                 break
+            self._run_chunk(data, pending)
+        self.close()
+
+    def _run_chunk(self, data: bytes, pending: bytearray) -> None:
+        """The commands of what one ``recv`` brought, run at one instant of the servo: the
+        plant brought to the moment they arrived (``Servo.sync``), then held there while
+        they run, so a tick's write (``MOV``, ``POS?``, ``TSP?``, ``VOL?``) is answered from
+        one state, as a controller's command task answers it within a servo cycle. With
+        the lock taken per line, a thread switch or a garbage collection in this process
+        let the servo run milliseconds between ``POS?`` and ``TSP?`` (the probes read a
+        plant that had moved on from the gauges'), and without the sync a reading was of
+        the servo thread's last 1 ms chunk, so a move's first milliseconds jittered by a
+        chunk. Lines, not time, bound the hold (``CHUNK_LOCK_LINES``): a long upload does
+        not starve the servo, and a pause inside a tick's write cannot split it."""
+        servo = self.device.servo
+        lock = servo.lock
+        lock.acquire()
+        try:
+            servo.sync()
+            lines = 0
             for byte in data:
                 if byte in SINGLE_BYTES:
                     self._command(byte)
                 elif byte == 0x0A:
                     self._command(bytes(pending))
                     pending.clear()
-                elif len(pending) <= MAX_LINE_BYTES:
-                    pending.append(byte)
+                else:
+                    if len(pending) <= MAX_LINE_BYTES:
+                        pending.append(byte)
+                    continue
                 if self.closed.is_set():
                     break
-        self.close()
+                lines += 1
+                if lines >= CHUNK_LOCK_LINES:
+                    lock.release()  # the servo's turn
+                    lock.acquire()
+                    servo.sync()
+                    lines = 0
+        finally:
+            lock.release()
 
     def _command(self, item: int | bytes) -> None:
         with self.device.servo.lock:

@@ -7,12 +7,15 @@ time matters (exact controller time), over TCP where the link does."""
 from __future__ import annotations
 
 import socket
+import time
 
 import pytest
 
-from server.emulator import EmulatedController, Firmware
+from server.emulator import EmulatedController, EmulatorServer, Firmware
+from server.emulator.servo import Servo
 from server.gcs.firmware import parse_hdr, parse_help
 from server.gcs.params import ANALOG_TARGET, INPUT_MATRIX
+from sim.plant import PlantParams, SimulatedStage
 from tests.gcs.fixtures import (
     closed_loop,
     raw_socket,
@@ -217,3 +220,55 @@ def _answers(port: int) -> bool:
             return sock.recv(16) != b""
     except OSError:  # refused: closed, perhaps with a reset
         return False
+
+
+def test_one_write_is_answered_from_one_instant_of_the_servo(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A tick's write (``MOV``, then the queries) sees one state of the plant, as on a
+    controller whose command task answers it within a servo cycle: a pause between its
+    lines (here 30 ms after the first ``POS?``; a thread switch or a collection in the
+    emulator's process) must not let the servo run in between."""
+    with running_emulator() as emu, raw_socket(emu) as sock:
+        closed_loop(emu.device)
+        real = emu.device.execute
+
+        def pausing(line: str) -> list[str] | None:
+            answer = real(line)
+            if line.startswith("POS?"):
+                time.sleep(0.03)  # 600 servo cycles: the 10 µm move would be well under way
+            return answer
+
+        monkeypatch.setattr(emu.device, "execute", pausing)
+        sock.sendall(b"MOV 1 10\nPOS? 1\nPOS? 1\nTSP? 1\n")
+        lines = read_until(sock, b"\n", timeout_s=5.0)
+        while lines.count(b"\n") < 3:
+            lines += read_until(sock, b"\n", timeout_s=5.0)
+        values = [float(v.split(b"=")[1]) for v in lines.split(b"\n") if b"=" in v]
+        assert len(values) == 3
+        assert values[0] < 1.0  # read at the MOV's own instant: not yet moved
+        assert values[1] == values[0], values
+        assert abs(values[2] - values[0]) < 0.01, values
+        monkeypatch.setattr(emu.device, "execute", real)
+        wait_until(lambda: _value(emu.device, "POS? 1") > 9.9, 2.0, "the move")  # it runs
+
+
+def test_a_command_reads_the_plant_at_the_instant_it_arrives() -> None:
+    """With the servo thread's chunk made long (0.5 s), a POS? 50 ms after a MOV still
+    finds the move under way: the arrival brought the plant to its own instant. Before,
+    it read the last chunk's plant, up to a chunk (1 ms, or a late wake) behind."""
+    plant = SimulatedStage(PlantParams(servo_rate_hz=Firmware().servo_rate_hz), seed=0)
+    device = EmulatedController(servo=Servo(plant, chunk_s=0.5, max_catch_up_s=1.0))
+    server = EmulatorServer(device, port=0)
+    server.start()
+    try:
+        with raw_socket(server) as sock:
+            closed_loop(device)
+            time.sleep(0.6)  # past the thread's first wake: the next one is 0.5 s away
+            sock.sendall(b"VCO 1 0\nMOV 1 10\n")
+            time.sleep(0.05)  # 1000 servo cycles on the controller's clock
+            sock.sendall(b"POS? 1\n")
+            value = float(read_until(sock, b"\n", timeout_s=5.0).split(b"=")[1])
+        assert value > 5.0, value  # well along its 10 µm, not at its start (0)
+    finally:
+        server.stop()
