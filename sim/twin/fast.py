@@ -17,7 +17,14 @@ from numpy.typing import NDArray
 from sim.models import QuadraticModel
 from sim.twin import kernel as kn
 from sim.twin.detect import Detector
-from sim.twin.model import GAUGE_DEADBAND_UM, PROBE_LAGS, Residuals, TwinModel, check_rows
+from sim.twin.model import (
+    GAUGE_DEADBAND_UM,
+    OFF_GRID_GAIN,
+    PROBE_LAGS,
+    Residuals,
+    TwinModel,
+    check_rows,
+)
 from sim.types import FloatArray
 
 COMPILED = kn.rows_compiled is not kn.rows_interpreted
@@ -45,7 +52,8 @@ def pack(model: TwinModel, detector: Detector | None) -> tuple[FloatArray, Float
     else:
         parts += [np.zeros(9), np.zeros(9), np.ones(4), np.zeros(9), np.zeros(21), np.zeros(6),
                   np.ones(6)]  # fmt: skip
-    scalars = [rmap.center_um, rmap.scale_um, GAUGE_DEADBAND_UM, model.servo.period_s]
+    scalars = [rmap.center_um, rmap.scale_um, GAUGE_DEADBAND_UM, model.servo.period_s,
+               OFF_GRID_GAIN]  # fmt: skip
     off = np.zeros(kn.N_OFF)
     at = len(scalars)
     for i, part in enumerate(parts):

@@ -13,7 +13,8 @@ own file). Per row, in the order of ``TwinModel.step``:
    and the gauge residual's variance σ² + Σ_j b(τ_j) |ΔT_{k−j}|, c and b read between
    taps at each change's age τ_j in periods (``sim.twin.servo``, ``NoiseModel``);
 2. the gauges' change (less the dead band) enters the probes' memory: the factor on
-   their covariance, 1 + Σ_j b_j m_{k−j};
+   their covariance, 1 + Σ_j b_j m_{k−j}; both blurs widened for a row read off the
+   period's grid (``sim.twin.model.off_grid_factor``);
 3. the applied model's pose (A l, + C (l ⊗ l)), its exact gaps (``ProbeMap.gaps``) and
    the residual map's monomials (``ResidualMap``): the probe residual;
 4. with the detector: the NIS of the gauges and of the whitened probes summed over the
@@ -51,8 +52,8 @@ SIGNATURE_CENTER_UM = 5.0  # the gauges' regressors less mid-stroke: smaller sum
 # servo's memory in rows
 (I_TAPS, I_FEAT, I_ORDER, I_LAGS, I_W, I_DETECT, I_QUAD, I_MEM) = range(20, 28)  # fmt: skip
 N_OFF = 28
-# scalars at the start of the parameters (the servo's period in s)
-P_CENTER, P_SCALE, P_DEAD, P_PERIOD = 0, 1, 2, 3
+# scalars at the start of the parameters (the servo's period in s, the off-grid gain)
+P_CENTER, P_SCALE, P_DEAD, P_PERIOD, P_OFF_GRID = 0, 1, 2, 3, 4
 _URAD = 1e-6
 
 
@@ -91,6 +92,7 @@ def _servo(st: FloatArray, par: FloatArray, off: FloatArray, t: FloatArray, tg: 
     for j in range(mem - 1):  # shift: oldest first
         st[times + j] = st[times + j + 1]
     st[times + mem - 1] = t[k]
+    widen = _off_grid(st, par, times + mem - 1)
     for i in range(3):
         change = tg[k, i] - st[i]
         st[i] = tg[k, i]
@@ -98,7 +100,7 @@ def _servo(st: FloatArray, par: FloatArray, off: FloatArray, t: FloatArray, tg: 
             st[dt + 3 * j + i] = st[dt + 3 * (j + 1) + i]
         st[dt + 3 * (mem - 1) + i] = change
         track = 0.0
-        var = par[sig + i] * par[sig + i]
+        var = 0.0
         for j in range(mem):  # newest first, until a change is older than the taps
             age = (t[k] - st[times + mem - 1 - j]) / par[P_PERIOD]
             if age >= n:
@@ -112,7 +114,14 @@ def _servo(st: FloatArray, par: FloatArray, off: FloatArray, t: FloatArray, tg: 
                 track += f * par[lag + n * i + m + 1] * d
                 var += f * par[blur + n * i + n - 2 - m] * abs(d)
         out[k, 6 + i] = tg[k, i] - track
-        out[k, 3 + i] = var
+        out[k, 3 + i] = par[sig + i] * par[sig + i] + widen * var
+
+
+def _off_grid(st: FloatArray, par: FloatArray, newest: int) -> float:
+    """The factor on this row's blur, from its interval to the row before (the times at
+    st[newest − 1], st[newest]): ``sim.twin.model.off_grid_factor``."""
+    x = (st[newest] - st[newest - 1]) / par[P_PERIOD] - 1.0
+    return 1.0 + par[P_OFF_GRID] * x * x
 
 
 def _moves(st: FloatArray, par: FloatArray, off: FloatArray, g: FloatArray, k: int,
@@ -123,13 +132,14 @@ def _moves(st: FloatArray, par: FloatArray, off: FloatArray, g: FloatArray, k: i
     for i in range(3):
         m += max(abs(g[k, i] - st[lastg + i]) - par[P_DEAD], 0.0)
         st[lastg + i] = g[k, i]
-    scale = 1.0
+    blur = 0.0
     pb = int(off[F_PBLUR])
     for j in range(lags - 1):
         st[moves + j] = st[moves + j + 1]
-        scale += par[pb + j] * st[moves + j]
+        blur += par[pb + j] * st[moves + j]
     st[moves + lags - 1] = m
-    out[k, 12] = scale + par[pb + lags - 1] * m
+    newest = int(o[13]) + int(off[I_MEM]) - 1
+    out[k, 12] = 1.0 + _off_grid(st, par, newest) * (blur + par[pb + lags - 1] * m)
 
 
 def _gaps(par: FloatArray, off: FloatArray, g: FloatArray, k: int, sc: FloatArray) -> None:
@@ -365,7 +375,7 @@ def _rows(t: FloatArray, tg: FloatArray, g: FloatArray, p: FloatArray, par: Floa
 
 
 state_offsets = _state_offsets  # for Python callers: the plain function, never compiled
-_SCALAR = ("_servo", "_moves", "_gaps", "_add_map", "_probe", "_nis", "_cusum",
+_SCALAR = ("_off_grid", "_servo", "_moves", "_gaps", "_add_map", "_probe", "_nis", "_cusum",
            "_probe_gain_sums", "_gain_sums", "_state_offsets")  # fmt: skip
 
 

@@ -235,6 +235,20 @@ def _rows(name: str, a: FloatArray, n: int | None) -> FloatArray:
     return a
 
 
+# The blur (``NoiseModel``) is calibrated on rows a period apart. A row read off that grid
+# while the stage moves (a short tick after a late one: 0.4-0.8 periods) caught the
+# motion at another phase than any calibrated row, the platform's lag behind the gauges
+# and the servo's response between taps: its blur is widened by 1 + G (dt/P - 1)^2, twice
+# for a tick 10 % off, 40 times for one 0.4 periods after the last. At rest the blur is
+# zero and nothing changes.
+OFF_GRID_GAIN = 100.0
+
+
+def off_grid_factor(dt_s: FloatArray, period_s: float) -> FloatArray:
+    """The factor on each row's blur for its interval from the row before (s)."""
+    return 1.0 + OFF_GRID_GAIN * np.square(np.asarray(dt_s) / period_s - 1.0)
+
+
 def gauge_changes(history_um: FloatArray, gauges_um: FloatArray) -> FloatArray:
     """Gauge changes (N, PROBE_LAGS, µm) behind each of N ticks, oldest lag first: each
     actuator's |Δg| less ``GAUGE_DEADBAND_UM`` (what its noise moves it), summed over the
@@ -283,8 +297,10 @@ class TwinModel:
         if self._targets is None:
             self._targets = self.servo.history(targets[0], t[0] - self.servo.period_s)
             self._gauges = np.repeat(gauges[:1], PROBE_LAGS, 0)
+        dt = np.diff(t, prepend=self._targets.t_s[-1])
         servo = self.servo.predict(targets, self._targets, t)
         self._targets = servo.history
+        widen = off_grid_factor(dt, self.servo.period_s)
         moved = gauge_changes(self._gauges, gauges)
         self._gauges = np.concatenate([self._gauges, gauges])[-PROBE_LAGS:]
         nm = self.noise
@@ -296,8 +312,8 @@ class TwinModel:
             probe_um=probe_res,
             pose=probe_res @ self.probe_map.rest_inverse.T,
             gauge_var_um2=nm.gauge_sigma_um**2
-            + np.einsum("kij,ij->ki", servo.sizes_um, nm.gauge_blur),
-            probe_scale=1.0 + moved @ nm.probe_blur,
+            + widen[:, None] * np.einsum("kij,ij->ki", servo.sizes_um, nm.gauge_blur),
+            probe_scale=1.0 + widen * (moved @ nm.probe_blur),
             predicted_gauge_um=servo.gauges_um,
             displacement_um=gaps - self.probe_map.stand_off_um,
             gauges_um=gauges,
