@@ -1,10 +1,14 @@
 """The twin beside the emulated E-727, over TCP on the wall clock: alarms in normal operation
 and the first alarm after each of issue 27's faults.
 
-Each run starts its own emulator (``server.emulator``) and a stage service on
-``--stage gcs`` against it (loop asked at 500 Hz; the link's round trips decide what it
-reaches), makes random moves over the stroke (holds 0.05-0.5 s) until the twin has
-calibrated (``twin_calibration_s``, 30 s), then:
+Each run starts its own emulator, as a controller is its own machine: ``microstage
+emulate`` in a process of its own, whose standard input takes the ``EMU`` commands. Then
+a stage service on ``--stage gcs`` against it (loop asked at 500 Hz; the link's round
+trips decide what it reaches) in this process, with the collector frozen after start as
+the console's stage process does (``server.stage_process.main``): a full collection of
+this process paused everything for 15-49 ms, and a reading timed after such a pause
+looks like a gauge that followed too little. It makes random moves over the stroke
+(holds 0.05-0.5 s) until the twin has calibrated (``twin_calibration_s``, 30 s), then:
 
 - ``--normal MINUTES`` (default 10): goes on moving for that long, in open and then in
   closed loop (a fresh emulator and console each), and prints every alarm and how close
@@ -15,13 +19,20 @@ calibrated (``twin_calibration_s``, 30 s), then:
   its time after the fault, watched up to 6 s (10 s for a drift), and the first alarm
   naming the expected signal. Targets: drift 5 s, the others 1 s.
 
-Run: ``python bench/bench_twin_emulator.py [--normal MINUTES] [--faults] [--seed N]``.
+Run: ``python bench/bench_twin_emulator.py [--normal MINUTES] [--mode open|closed|both]
+[--faults] [--seed N]``. On a machine busy with other work the console's ticks and the
+emulator's threads come late as a controller's own processor would not, and the twin
+sees readings timed late: run it on an otherwise idle machine.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
+import signal
+import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator
@@ -34,7 +45,6 @@ import numpy as np
 
 from server.common.errors import FaultError
 from server.common.settings import Settings
-from server.emulator import EmulatedController, EmulatorServer
 from server.stage_process.service import StageService
 
 CALIBRATION_S = 30.0
@@ -57,11 +67,43 @@ FAULTS = (
 )
 
 
+class Emulator:
+    """``microstage emulate`` in its own process on a free port; ``execute`` types a line
+    on its standard input, as an operator at its console would."""
+
+    def __init__(self, seed: int) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "server.cli", "emulate", "--port", "0", "--seed", str(seed)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1,
+        )  # fmt: skip
+        assert self.proc.stdout is not None
+        banner = self.proc.stdout.readline()  # "... listening on 127.0.0.1:PORT"
+        if "listening on" not in banner:
+            self.stop()
+            raise SystemExit(f"the emulator did not start: {banner!r}")
+        self.port = int(banner.rsplit(":", 1)[1])
+
+    def execute(self, line: str) -> str:
+        """Run ``line`` on the emulator; its printed answer ("(no answer; error 0)" for a
+        set command that worked)."""
+        assert self.proc.stdin is not None
+        assert self.proc.stdout is not None
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+        return self.proc.stdout.readline().strip()
+
+    def stop(self) -> None:
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+
+
 @contextmanager
-def console(seed: int) -> Iterator[tuple[EmulatorServer, StageService]]:
+def console(seed: int) -> Iterator[tuple[Emulator, StageService]]:
     """An emulator and a stage service on it, the twin calibrating."""
-    emu = EmulatorServer(EmulatedController(seed=seed), port=0)
-    emu.start()
+    emu = Emulator(seed)
     data = Path(tempfile.mkdtemp(prefix="bench-twin-emu-"))
     settings = Settings(
         stage="gcs", stage_options={"address": f"127.0.0.1:{emu.port}", "timeout_s": 0.5},
@@ -69,11 +111,14 @@ def console(seed: int) -> Iterator[tuple[EmulatorServer, StageService]]:
         twin_calibration_s=CALIBRATION_S,
     )  # fmt: skip
     service = StageService(settings)
-    service.start()
     try:
+        service.start()
+        gc.collect()  # as the stage process: what exists now lives for the run
+        gc.freeze()
         yield emu, service
     finally:
         service.stop()
+        gc.unfreeze()
         emu.stop()
 
 
@@ -121,6 +166,12 @@ def _alarms(service: StageService) -> list[dict[str, Any]]:
             for e in service.events_since(0) if e.kind == "twin_alarm"]  # fmt: skip
 
 
+def _faults(service: StageService) -> list[dict[str, Any]]:
+    """The console's own faults (a dropped servo is one: the backend's SVO? watch)."""
+    return [dict(e.data) | {"wall_s": e.wall_s}
+            for e in service.events_since(0) if e.kind == "fault"]  # fmt: skip
+
+
 def normal(mode: str, minutes: float, seed: int) -> None:
     with console(seed) as (_, service):
         mover = Mover(service, seed)
@@ -151,33 +202,39 @@ def normal(mode: str, minutes: float, seed: int) -> None:
               f"threshold {a['threshold']:.3g} at t={a['t_s']:.2f} s")  # fmt: skip
 
 
-def _after(fault: Fault, seed: int) -> tuple[list[dict[str, Any]], float]:
-    """The alarms after ``fault`` (injected at rest once calibrated), and its wall time."""
+def _after(fault: Fault, seed: int) -> tuple[list[dict[str, Any]], list[dict[str, Any]], float]:
+    """The alarms and the console's faults after ``fault`` (injected at rest once
+    calibrated), and its wall time."""
     with console(seed) as (emu, service):
         mover = Mover(service, seed)
         _calibrated(service, mover)
         before = len(_alarms(service))
+        faults_before = len(_faults(service))
         mover.settle()
         t0 = time.time()
-        emu.device.execute(fault.command)
-        if emu.device.error:
-            raise SystemExit(f"{fault.command}: emulator error {emu.device.error}")
+        answer = emu.execute(fault.command)
+        if answer != "(no answer; error 0)":
+            raise SystemExit(f"{fault.command}: the emulator said {answer!r}")
         time.sleep(0.5)  # at rest, as long as the longest hold of the moves
 
         def expected_seen() -> bool:
             return any(a["signal"] == fault.expected for a in _alarms(service)[before:])
 
         mover.until(expected_seen, fault.watch_s - 0.5, lambda: None)
-        return _alarms(service)[before:], t0
+        return _alarms(service)[before:], _faults(service)[faults_before:], t0
 
 
 def faults(seed: int) -> None:
     print(f"{'EMU command':22s} {'first alarm':28s} {'after':>7s}  {'expected':10s} "
           f"{'named it':>8s}  target")  # fmt: skip
     for fault in FAULTS:
-        alarms, t0 = _after(fault, seed)
+        alarms, console_faults, t0 = _after(fault, seed)
         if not alarms:
-            print(f"{fault.command:22s} {'none':28s}")
+            said = "none"
+            if console_faults:
+                f = console_faults[0]
+                said = f"console fault {f['wall_s'] - t0:.3f} s: {f['message'][:60]}"
+            print(f"{fault.command:22s} {said}")
             continue
         first = alarms[0]
         right = next((a for a in alarms if a["signal"] == fault.expected), None)
@@ -192,13 +249,15 @@ def main() -> None:
     parser.add_argument("--normal", type=float, metavar="MINUTES", default=None)
     parser.add_argument("--faults", action="store_true")
     parser.add_argument("--seed", type=int, default=4)
+    parser.add_argument("--mode", choices=("open", "closed", "both"), default="both",
+                        help="the loop mode(s) of --normal")  # fmt: skip
     args = parser.parse_args()
     if args.normal is None and not args.faults:
         args.normal = 10.0
     if args.faults:
         faults(args.seed)
     if args.normal is not None:
-        for mode in ("open", "closed"):
+        for mode in ("open", "closed") if args.mode == "both" else (args.mode,):
             normal(mode, args.normal, args.seed)
 
 

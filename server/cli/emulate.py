@@ -11,6 +11,7 @@ E-727.3CDA does (``server.emulator.firmware``); the firmware flags switch what v
 from __future__ import annotations
 
 import argparse
+import gc
 import signal
 import sys
 import threading
@@ -265,6 +266,10 @@ def main(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
+    # A controller has no collector to pause its servo: what exists now (the plant, its
+    # kernels, the command tables) lives for the process, out of the collector's sight.
+    gc.collect()
+    gc.freeze()
     print(f"E-727 emulator (GCS 2.0) listening on {args.host}:{server.port}", flush=True)
     timers = _arm(device, plan)
     threading.Thread(target=_console, args=(device, done), daemon=True).start()
