@@ -120,8 +120,8 @@ def _servo(st: FloatArray, par: FloatArray, off: FloatArray, t: FloatArray, tg: 
 def _off_grid(st: FloatArray, par: FloatArray, newest: int) -> float:
     """The factor on this row's blur, from its interval to the row before (the times at
     st[newest − 1], st[newest]): ``sim.twin.model.off_grid_factor``."""
-    x = (st[newest] - st[newest - 1]) / par[P_PERIOD] - 1.0
-    return 1.0 + par[P_OFF_GRID] * x * x
+    x = float((st[newest] - st[newest - 1]) / par[P_PERIOD] - 1.0)
+    return 1.0 + float(par[P_OFF_GRID]) * x * x
 
 
 def _moves(st: FloatArray, par: FloatArray, off: FloatArray, g: FloatArray, k: int,

@@ -127,7 +127,8 @@ class ServoModel:
         age = (t[:, None] - made_at) / self.period_s
         on_taps = binned(changes, age, self.taps)
         sizes = binned(np.abs(changes), age, self.taps)
-        tracking = np.einsum("kij,ij->ki", on_taps, self._reversed)  # type: ignore[attr-defined]
+        reversed_lag: FloatArray = self._reversed  # type: ignore[attr-defined]
+        tracking: FloatArray = np.einsum("kij,ij->ki", on_taps, reversed_lag)
         return ServoPrediction(
             targets_um - tracking, tracking, on_taps, sizes, ServoHistory(pad[-n:], pad_t[-n:])
         )
