@@ -239,7 +239,7 @@ def _rows(name: str, a: FloatArray, n: int | None) -> FloatArray:
 # while the stage moves (a short tick after a late one: 0.4-0.8 periods) caught the
 # motion at another phase than any calibrated row, the platform's lag behind the gauges
 # and the servo's response between taps: its blur is widened by 1 + G (dt/P - 1)^2, twice
-# for a tick 10 % off, 40 times for one 0.4 periods after the last. At rest the blur is
+# for a tick 10 % off, 37 times for one 0.4 periods after the last. At rest the blur is
 # zero and nothing changes.
 OFF_GRID_GAIN = 100.0
 
