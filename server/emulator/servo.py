@@ -114,14 +114,8 @@ class Servo:
             self.stats.max_late_s = max(self.stats.max_late_s, now - next_wake)
             next_wake = max(next_wake + self.chunk_s, now)  # after a stall, no burst of wakes
             with self.lock:
-                due = self.catch_up(now)
-            if due > 0:
-                self.stats.wakes += 1
-                self.stats.busy_s += time.monotonic() - now
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None
+                if self.catch_up(now) > 0:
+                    self.stats.wakes += 1
 
     def sync(self) -> None:
         """Bring a running servo to this instant (caller holds the lock); a servo stepped
@@ -145,8 +139,10 @@ class Servo:
             due = self.max_cycles
         if due <= 0:
             return 0
+        start = time.monotonic()
         self._advance(due)
         self._cycles_done += due
+        self.stats.busy_s += time.monotonic() - start  # by the thread or by a command's sync
         return due
 
     # ----- the plant (caller holds the lock) -----
